@@ -1,0 +1,247 @@
+"""Regional datasets: road statistics per road type, usage per situation, survey size.
+
+Outside the code a dataset uses the keys and units of the packaged ``reference_campaign.json``:
+S0 in m³, θ dimensionless, speed in km/h, usage in percent of mileage, payloads "0%", "50%", "100%".
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from functools import cache
+from importlib import resources
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from roadload._situations import N_SITUATIONS, PAYLOADS, ROAD_TYPES, SITUATIONS
+
+USAGE_TOLERANCE_PERCENT = 0.1
+"""How far the usage table may sum away from 100 % (the paper's table is rounded to 0.1 %)."""
+
+_STAT_KEYS = ("S0_mean", "S0_std", "theta_mean", "theta_std", "speed_mean", "speed_std")
+
+
+class DatasetError(ValueError):
+    """A regional dataset is incomplete or inconsistent."""
+
+
+@dataclass(frozen=True, slots=True)
+class RoadTypeStats:
+    """Statistics of one road type in one region.
+
+    Attributes
+    ----------
+    s0_mean, s0_std : float
+        Mean and standard deviation of the ISO 8608 roughness S0 over sections, m³.
+    theta_mean, theta_std : float
+        Mean and standard deviation of the gamma shape θ of section variances (dimensionless).
+    speed_mean_kmh, speed_std_kmh : float
+        Mean and standard deviation of the customers' mean speed on this road type, km/h.
+    """
+
+    s0_mean: float
+    s0_std: float
+    theta_mean: float
+    theta_std: float
+    speed_mean_kmh: float
+    speed_std_kmh: float
+
+    def to_dict(self) -> dict[str, float]:
+        """Return the statistics with the keys of reference_campaign.json."""
+        return {
+            "S0_mean": self.s0_mean,
+            "S0_std": self.s0_std,
+            "theta_mean": self.theta_mean,
+            "theta_std": self.theta_std,
+            "speed_mean": self.speed_mean_kmh,
+            "speed_std": self.speed_std_kmh,
+        }
+
+
+@dataclass(frozen=True)
+class RegionDataset:
+    """Everything the simulation needs to know about one region.
+
+    Attributes
+    ----------
+    name : str
+        Region label, e.g. ``"A"``.
+    road_types : Mapping[str, RoadTypeStats]
+        Statistics for each of the five road types.
+    usage_percent : Mapping[str, Mapping[str, float]]
+        Mean share of mileage per road type and payload, percent (sums to 100).
+    surveyed_customers : int
+        Size of the usage survey; the default number of virtual customers.
+    survey_rows : numpy.ndarray or None
+        Individual survey answers, shape (respondents, 15), percent per situation, or None.
+    source : str
+        Where the numbers come from (recorded in result provenance).
+    """
+
+    name: str
+    road_types: Mapping[str, RoadTypeStats]
+    usage_percent: Mapping[str, Mapping[str, float]]
+    surveyed_customers: int
+    survey_rows: npt.NDArray[np.float64] | None = None
+    source: str = ""
+    extra: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        missing = [r for r in ROAD_TYPES if r not in self.road_types]
+        if missing:
+            raise DatasetError(f"region {self.name}: road types missing: {', '.join(missing)}")
+        for road, st in self.road_types.items():
+            if road not in ROAD_TYPES:
+                raise DatasetError(f"region {self.name}: unknown road type {road!r}")
+            values = (
+                st.s0_mean,
+                st.s0_std,
+                st.theta_mean,
+                st.theta_std,
+                st.speed_mean_kmh,
+                st.speed_std_kmh,
+            )
+            if not all(math.isfinite(v) for v in values):
+                raise DatasetError(f"region {self.name}, {road}: statistics must be finite")
+            if st.s0_mean <= 0 or st.theta_mean <= 0 or st.speed_mean_kmh <= 0:
+                raise DatasetError(
+                    f"region {self.name}, {road}: S0, theta and speed means must be positive"
+                )
+            if min(st.s0_std, st.theta_std, st.speed_std_kmh) < 0:
+                raise DatasetError(f"region {self.name}, {road}: standard deviations must be >= 0")
+        for road in ROAD_TYPES:
+            row = self.usage_percent.get(road)
+            if row is None or any(p not in row for p in PAYLOADS):
+                raise DatasetError(
+                    f"region {self.name}: usage for {road} needs payloads {', '.join(PAYLOADS)}"
+                )
+            if any(not math.isfinite(row[p]) or row[p] < 0 for p in PAYLOADS):
+                raise DatasetError(f"region {self.name}: usage for {road} must be >= 0 percent")
+        total = float(self.usage_vector().sum())
+        if abs(total - 100.0) > USAGE_TOLERANCE_PERCENT:
+            raise DatasetError(
+                f"region {self.name}: usage sums to {total:.3f} %, expected 100 % "
+                f"(within {USAGE_TOLERANCE_PERCENT})"
+            )
+        if self.surveyed_customers < 1:
+            raise DatasetError(f"region {self.name}: surveyed_customers must be >= 1")
+        if self.survey_rows is not None:
+            rows = np.asarray(self.survey_rows, dtype=np.float64)
+            if rows.ndim != 2 or rows.shape[1] != N_SITUATIONS or rows.shape[0] == 0:
+                raise DatasetError(
+                    f"region {self.name}: survey rows must be (respondents, {N_SITUATIONS})"
+                )
+            if not np.all(np.isfinite(rows)) or np.any(rows < 0):
+                raise DatasetError(f"region {self.name}: survey shares must be finite and >= 0")
+            sums = rows.sum(axis=1)
+            bad = np.flatnonzero(np.abs(sums - 100.0) > USAGE_TOLERANCE_PERCENT)
+            if bad.size:
+                raise DatasetError(
+                    f"region {self.name}: survey row {int(bad[0]) + 1} sums to "
+                    f"{sums[bad[0]]:.3f} %, expected 100 %"
+                )
+
+    def usage_vector(self) -> npt.NDArray[np.float64]:
+        """Return the mean usage as 15 percentages in situation order."""
+        return np.array(
+            [self.usage_percent[s.road_type][s.payload] for s in SITUATIONS], dtype=np.float64
+        )
+
+    def situation_stats(self) -> list[RoadTypeStats]:
+        """Return the road-type statistics of each of the 15 situations, in order."""
+        return [self.road_types[s.road_type] for s in SITUATIONS]
+
+    def to_dict(self) -> dict[str, Any]:
+        """Return the dataset with the keys and units of reference_campaign.json."""
+        out: dict[str, Any] = {
+            "surveyed_customers": self.surveyed_customers,
+            "virtual_customers": self.surveyed_customers,
+            "road_types": {r: self.road_types[r].to_dict() for r in ROAD_TYPES},
+            "usage_percent": {
+                r: {p: float(self.usage_percent[r][p]) for p in PAYLOADS} for r in ROAD_TYPES
+            },
+        }
+        if self.survey_rows is not None:
+            out["survey_rows"] = np.asarray(self.survey_rows).tolist()
+        return out
+
+    @classmethod
+    def from_dict(cls, name: str, data: Mapping[str, Any], *, source: str = "") -> RegionDataset:
+        """Build a dataset from the reference_campaign.json layout of one region.
+
+        Raises
+        ------
+        DatasetError
+            When a key is missing or a value is not a number.
+        """
+        try:
+            road_types = {}
+            for road, st in data["road_types"].items():
+                absent = [k for k in _STAT_KEYS if k not in st]
+                if absent:
+                    raise DatasetError(f"region {name}, {road}: missing {', '.join(absent)}")
+                road_types[road] = RoadTypeStats(
+                    s0_mean=float(st["S0_mean"]),
+                    s0_std=float(st["S0_std"]),
+                    theta_mean=float(st["theta_mean"]),
+                    theta_std=float(st["theta_std"]),
+                    speed_mean_kmh=float(st["speed_mean"]),
+                    speed_std_kmh=float(st["speed_std"]),
+                )
+            usage = {
+                road: {p: float(v) for p, v in row.items()}
+                for road, row in data["usage_percent"].items()
+            }
+            surveyed = int(data.get("surveyed_customers", data.get("virtual_customers", 0)))
+            rows = data.get("survey_rows")
+            survey = None if rows is None else np.asarray(rows, dtype=np.float64)
+        except KeyError as exc:
+            raise DatasetError(f"region {name}: missing key {exc.args[0]!r}") from None
+        except (TypeError, ValueError) as exc:
+            if isinstance(exc, DatasetError):
+                raise
+            raise DatasetError(f"region {name}: {exc}") from None
+        return cls(
+            name=name,
+            road_types=road_types,
+            usage_percent=usage,
+            surveyed_customers=surveyed,
+            survey_rows=survey,
+            source=source,
+        )
+
+
+@cache
+def _reference_document() -> dict[str, Any]:
+    text = resources.files("roadload").joinpath("data/reference_campaign.json").read_text("utf-8")
+    doc: dict[str, Any] = json.loads(text)
+    return doc
+
+
+def reference_document() -> dict[str, Any]:
+    """Return a copy of the packaged reference campaign (the paper's tables 2–4 and §4.2)."""
+    return json.loads(json.dumps(_reference_document()))  # type: ignore[no-any-return]
+
+
+def reference_region(name: str) -> RegionDataset:
+    """Return the paper's dataset for region ``"A"`` or ``"B"``.
+
+    Raises
+    ------
+    DatasetError
+        For an unknown region name.
+    """
+    doc = _reference_document()
+    regions: dict[str, Any] = doc["regions"]
+    if name not in regions:
+        raise DatasetError(f"unknown region {name!r}; the reference data has {', '.join(regions)}")
+    return RegionDataset.from_dict(name, regions[name], source=doc["source"])
+
+
+def reference_region_names() -> Sequence[str]:
+    """Return the names of the regions in the packaged reference data."""
+    return tuple(_reference_document()["regions"])
