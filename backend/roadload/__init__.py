@@ -1,3 +1,189 @@
-"""roadload: stochastic simulation of road-induced fatigue loads across a customer population."""
+"""roadload: stochastic simulation of road-induced fatigue loads across a customer population.
+
+The numerical core of roadload, as a pure library (numpy, scipy, numba): road model and its
+identification, quarter car, rainflow pseudo-damage, speed and usage models, simulated campaigns,
+virtual-customer populations and fatigue life. It imports nothing from the web, database, queue or
+plotting layers.
+
+Road model
+    `iso8608_psd`, `iso8608_class`, `generate_profile`, `RoadProfile`
+Identification
+    `welch_psd`, `fit_s0`, `estimate_theta`, `identify_profile`, `iri`
+Vehicle
+    `QuarterCar`, `Vehicle`, `DEFAULT_VEHICLE`, `discretize`, `simulate`, `simulate_discrete`
+Damage
+    `pseudo_damage`, `rainflow_cycles`, `rainflow_matrix`, `turning_points`, `RainflowCounter`
+Campaign and population
+    `CampaignSettings`, `RegionDataset`, `reference_region`, `run_campaign`,
+    `simulate_customers`, `build_result`, `CampaignResult`, `compare`
+Profile files
+    `write_profile_csv`, `read_profile_csv`, `write_opencrg`, `read_opencrg`
+"""
 
 __version__ = "0.1.0"
+
+from roadload._campaign import (
+    CampaignCancelled,
+    SimulationBlock,
+    TruncationError,
+    customer_generator,
+    customer_speeds,
+    regenerate_road,
+    run_simulations,
+    simulate_customers,
+    split_indices,
+)
+from roadload._datasets import (
+    DatasetError,
+    RegionDataset,
+    RoadTypeStats,
+    reference_document,
+    reference_region,
+    reference_region_names,
+)
+from roadload._identification import (
+    ProfileStatistics,
+    S0Fit,
+    ThetaEstimate,
+    estimate_theta,
+    fit_s0,
+    identify_profile,
+    welch_psd,
+)
+from roadload._iri import IriResult, iri
+from roadload._life import (
+    Comparison,
+    ComparisonError,
+    LifeTable,
+    check_comparable,
+    compare,
+    mean_fatigue_life,
+)
+from roadload._population import (
+    TABLE_QUANTILES,
+    BootstrapPlan,
+    Interval,
+    PopulationDraws,
+    bootstrap_plan,
+    bootstrap_quantile,
+    customer_damage,
+    draw_population,
+    quantile_key,
+    quantile_table,
+)
+from roadload._profile_io import read_opencrg, read_profile_csv, write_opencrg, write_profile_csv
+from roadload._quarter_car import (
+    DEFAULT_VEHICLE,
+    OUTPUTS,
+    DiscreteModel,
+    QuarterCar,
+    Vehicle,
+    discretize,
+    simulate,
+    simulate_discrete,
+)
+from roadload._rainflow import (
+    Cycles,
+    RainflowCounter,
+    pseudo_damage,
+    rainflow_cycles,
+    rainflow_matrix,
+    turning_points,
+)
+from roadload._result import SCHEMA_VERSION, CampaignResult, ResultError, build_result, run_campaign
+from roadload._road import RoadProfile, generate_profile, iso8608_class, iso8608_psd
+from roadload._settings import CampaignSettings, SettingsError
+from roadload._situations import (
+    CRITERIA,
+    DEFAULT_CRITERIA,
+    N_SITUATIONS,
+    PAYLOADS,
+    ROAD_TYPES,
+    SITUATIONS,
+    Situation,
+)
+from roadload._speed import SpeedModelError, draw_speeds
+from roadload._usage import draw_usage
+
+__all__ = [
+    "CRITERIA",
+    "DEFAULT_CRITERIA",
+    "DEFAULT_VEHICLE",
+    "N_SITUATIONS",
+    "OUTPUTS",
+    "PAYLOADS",
+    "ROAD_TYPES",
+    "SCHEMA_VERSION",
+    "SITUATIONS",
+    "TABLE_QUANTILES",
+    "BootstrapPlan",
+    "CampaignCancelled",
+    "CampaignResult",
+    "CampaignSettings",
+    "Comparison",
+    "ComparisonError",
+    "Cycles",
+    "DatasetError",
+    "DiscreteModel",
+    "Interval",
+    "IriResult",
+    "LifeTable",
+    "PopulationDraws",
+    "ProfileStatistics",
+    "QuarterCar",
+    "RainflowCounter",
+    "RegionDataset",
+    "ResultError",
+    "RoadProfile",
+    "RoadTypeStats",
+    "S0Fit",
+    "SettingsError",
+    "SimulationBlock",
+    "Situation",
+    "SpeedModelError",
+    "ThetaEstimate",
+    "TruncationError",
+    "Vehicle",
+    "__version__",
+    "bootstrap_plan",
+    "bootstrap_quantile",
+    "build_result",
+    "check_comparable",
+    "compare",
+    "customer_damage",
+    "customer_generator",
+    "customer_speeds",
+    "discretize",
+    "draw_population",
+    "draw_speeds",
+    "draw_usage",
+    "estimate_theta",
+    "fit_s0",
+    "generate_profile",
+    "identify_profile",
+    "iri",
+    "iso8608_class",
+    "iso8608_psd",
+    "mean_fatigue_life",
+    "pseudo_damage",
+    "quantile_key",
+    "quantile_table",
+    "rainflow_cycles",
+    "rainflow_matrix",
+    "read_opencrg",
+    "read_profile_csv",
+    "reference_document",
+    "reference_region",
+    "reference_region_names",
+    "regenerate_road",
+    "run_campaign",
+    "run_simulations",
+    "simulate",
+    "simulate_customers",
+    "simulate_discrete",
+    "split_indices",
+    "turning_points",
+    "welch_psd",
+    "write_opencrg",
+    "write_profile_csv",
+]
