@@ -1,0 +1,1 @@
+"""The ``roadload`` console script."""

@@ -1,0 +1,430 @@
+"""The ``roadload`` console script.
+
+Numerical commands call the ``roadload`` library. Every bad argument or input file ends with a
+one-line message on stderr and exit code 2; a finished command exits 0.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import os
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any, NoReturn
+
+EXIT_USAGE = 2
+
+
+class CliError(Exception):
+    """A user error: printed as one line, exit code 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> NoReturn:
+        # argparse prints the whole usage block; a one-line message is easier to read in logs
+        # and scripts, and `--help` still shows the usage.
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message}\n")
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not math.isfinite(value) or value <= 0:
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
+    return value
+
+
+def _non_negative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
+    return value
+
+
+def _positive_int(text: str) -> int:
+    value = _non_negative_int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {text!r}")
+    return value
+
+
+def _finite_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"must be finite, got {text!r}")
+    return value
+
+
+# -- campaign run -----------------------------------------------------------------------------
+def _add_setting_flags(parser: argparse.ArgumentParser) -> None:
+    """Add one flag per canonical setting (same words with dashes), defaults from the library."""
+    from roadload import CampaignSettings
+
+    defaults = CampaignSettings()
+    helps = {
+        "simulations_per_situation": "N, simulated customers (each drives all 15 situations)",
+        "profile_length_km": "L, length of each simulated profile, km",
+        "virtual_customers": "M, population size (default: the region's survey size)",
+        "mileage_km": "target life mileage, km",
+        "speed_correlation": "correlation between one customer's situation speeds",
+        "basquin_beta": "exponent of the pseudo-damage sum n * range^beta",
+        "spatial_step_m": "spatial step of generated profiles, m",
+        "band_per_m": "spatial-frequency band of generated profiles, 1/m (two numbers)",
+        "section_length_m": "length of a stationary road section, m",
+        "theta_min": "draws of theta below it are redrawn",
+        "speed_min_kmh": "speed vectors with a component below it are redrawn, km/h",
+        "usage_model": "dirichlet or survey (default: survey when the dataset has rows)",
+        "usage_concentration": "alpha0 of the Dirichlet usage model",
+        "criteria": "pseudo-damage criteria, comma-separated",
+        "design_quantile": "population quantile that sets the durability target",
+        "bootstrap_replicates": "replicates of the bootstrap intervals",
+        "confidence_level": "two-sided level of the bootstrap intervals",
+    }
+    group = parser.add_argument_group("campaign settings (METHOD.md names)")
+    for f in dataclasses.fields(CampaignSettings):
+        flag = "--" + f.name.replace("_", "-")
+        default = getattr(defaults, f.name)
+        shown = (
+            "see above"
+            if default is None
+            else (
+                ",".join(default)
+                if f.name == "criteria"
+                else " ".join(map(str, default))
+                if isinstance(default, tuple)
+                else default
+            )
+        )
+        text = f"{helps.get(f.name, f.name)} [{shown}]"
+        kw: dict[str, Any] = {"dest": f.name, "default": None, "help": text}
+        if f.name == "band_per_m":
+            group.add_argument(flag, nargs=2, type=_positive_float, metavar=("LOW", "HIGH"), **kw)
+        elif f.name == "criteria":
+            group.add_argument(
+                flag,
+                type=lambda s: tuple(x.strip() for x in s.split(",") if x),
+                metavar="LIST",
+                **kw,
+            )
+        elif f.name == "usage_model":
+            group.add_argument(flag, choices=("dirichlet", "survey"), **kw)
+        elif f.name in ("simulations_per_situation", "virtual_customers", "bootstrap_replicates"):
+            group.add_argument(flag, type=_positive_int, metavar="N", **kw)
+        elif f.name == "speed_correlation":
+            group.add_argument(flag, type=_finite_float, metavar="RHO", **kw)
+        else:
+            group.add_argument(flag, type=_finite_float, metavar="X", **kw)
+
+
+def _settings_from_args(args: argparse.Namespace) -> Any:
+    from roadload import CampaignSettings
+
+    given = {
+        f.name: getattr(args, f.name)
+        for f in dataclasses.fields(CampaignSettings)
+        if getattr(args, f.name, None) is not None
+    }
+    if "band_per_m" in given:
+        given["band_per_m"] = tuple(given["band_per_m"])
+    return CampaignSettings(**given)
+
+
+def _read_json(path: str, what: str) -> Any:
+    try:
+        return json.loads(Path(path).read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise CliError(f"{what} {path}: no such file") from None
+    except IsADirectoryError:
+        raise CliError(f"{what} {path}: is a directory") from None
+    except json.JSONDecodeError as exc:
+        raise CliError(f"{what} {path}: not valid JSON ({exc.msg}, line {exc.lineno})") from None
+    except UnicodeDecodeError:
+        raise CliError(f"{what} {path}: not a text file") from None
+
+
+def _load_dataset(args: argparse.Namespace) -> Any:
+    from roadload import RegionDataset, reference_region
+
+    if args.dataset:
+        doc = _read_json(args.dataset, "dataset")
+        if not isinstance(doc, dict):
+            raise CliError(f"dataset {args.dataset}: expected a JSON object")
+        # Either one region's object, or a whole reference-layout file with "regions".
+        if "regions" in doc:
+            regions = doc["regions"]
+            name = args.region or (next(iter(regions)) if len(regions) == 1 else None)
+            if name is None or name not in regions:
+                raise CliError(
+                    f"dataset {args.dataset}: choose --region among {', '.join(regions)}"
+                )
+            return RegionDataset.from_dict(name, regions[name], source=str(args.dataset))
+        name = args.region or str(doc.get("name", Path(args.dataset).stem))
+        return RegionDataset.from_dict(name, doc, source=str(args.dataset))
+    if not args.region:
+        raise CliError("give --region A|B (or --dataset FILE)")
+    return reference_region(args.region)
+
+
+def _progress(
+    total: int, quiet: bool, unit: str
+) -> tuple[Callable[[int], None], Callable[[], None]]:
+    from tqdm import tqdm
+
+    # disable=None: a bar on a terminal, nothing in pipes and CI logs.
+    bar = tqdm(
+        total=total, unit=unit, disable=True if quiet else None, file=sys.stderr, smoothing=0.1
+    )
+    return bar.update, bar.close
+
+
+def _cmd_campaign_run(args: argparse.Namespace) -> int:
+    from roadload import DEFAULT_VEHICLE, N_SITUATIONS, Vehicle, run_campaign
+
+    dataset = _load_dataset(args)
+    vehicle = (
+        Vehicle.from_dict(_read_json(args.vehicle, "vehicle")) if args.vehicle else DEFAULT_VEHICLE
+    )
+    settings = _settings_from_args(args)
+    overrides: dict[str, Any] = {}
+    if args.tyre_stiffness_factor is not None:
+        overrides["tyre_stiffness_factor"] = args.tyre_stiffness_factor
+    workers = args.workers or (os.cpu_count() or 1)
+    out = Path(args.out)
+    if not out.parent.exists():
+        raise CliError(f"--out {out}: directory {out.parent} does not exist")
+    update, close = _progress(
+        settings.simulations_per_situation * N_SITUATIONS, args.quiet, "profile"
+    )
+    try:
+        result = run_campaign(
+            dataset,
+            vehicle,
+            settings,
+            args.seed,
+            vehicle_overrides=overrides or None,
+            workers=workers,
+            progress=update,
+        )
+    finally:
+        close()
+    result.save(out)
+    if not args.quiet:
+        q = result.settings.design_quantile
+        for criterion, iv in result.design_quantile_interval.items():
+            print(
+                f"{criterion}: damage at q={q:g} {iv.estimate:.4g} "
+                f"[{iv.low:.4g}, {iv.high:.4g}] ({iv.confidence_level:.0%} bootstrap)"
+            )
+        print(f"wrote {out}")
+    return 0
+
+
+def _cmd_campaign_compare(args: argparse.Namespace) -> int:
+    from roadload import CampaignResult, compare
+
+    paths = list(dict.fromkeys([*args.results, args.reference]))
+    results = {p: CampaignResult.load(p) for p in paths}
+    criterion = args.criterion or results[args.reference].settings.criteria[0]
+    comparison = compare(
+        results, args.reference, criterion=criterion, design_quantile=args.design_quantile
+    )
+    if args.json:
+        Path(args.json).write_text(json.dumps(comparison.to_dict(), indent=1), encoding="utf-8")
+    print(_format_comparison(comparison))
+    return 0
+
+
+def _format_comparison(cmp: Any) -> str:
+    keys = list(cmp.tables[0].life_km)
+    width = max(12, *(len(t.name) for t in cmp.tables))
+    lines = [
+        f"criterion {cmp.criterion}; target = damage at q={cmp.design_quantile:g} of "
+        f"{cmp.reference} ({cmp.target:.4g}); mileage {cmp.mileage_km:g} km",
+        "mean fatigue life (km) of the customers at each population damage quantile:",
+        f"{'population':<{width}} {'region':<6} "
+        + " ".join(f"{'q=' + format(float(k), 'g'):>10}" for k in keys)
+        + f"  {'D(q*)/target [interval]':>28}",
+    ]
+    for t in cmp.tables:
+        r = t.design_ratio
+        ratio = f"{r.estimate:.3f} [{r.low:.3f}, {r.high:.3f}]{' paired' if t.paired else ''}"
+        lines.append(
+            f"{t.name:<{width}} {t.region:<6} "
+            + " ".join(f"{t.life_km[k]:>10.4g}" for k in keys)
+            + f"  {ratio:>28}"
+        )
+    return "\n".join(lines)
+
+
+# -- road -------------------------------------------------------------------------------------
+def _cmd_road_generate(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from roadload import generate_profile, write_opencrg, write_profile_csv
+
+    out = Path(args.out)
+    suffix = out.suffix.lower()
+    if suffix not in (".csv", ".crg"):
+        raise CliError(f"--out {out}: the file name must end in .csv or .crg")
+    rng = np.random.default_rng(np.random.SeedSequence(args.seed))
+    profile = generate_profile(
+        args.s0,
+        args.theta,
+        args.length_km * 1000.0,
+        rng,
+        spatial_step_m=args.spatial_step_m,
+        band_per_m=tuple(args.band_per_m),
+        section_length_m=args.section_length_m,
+        stationary=args.stationary,
+    )
+    if suffix == ".csv":
+        write_profile_csv(out, profile.heights, profile.spatial_step_m)
+    else:
+        write_opencrg(
+            out,
+            profile.heights,
+            profile.spatial_step_m,
+            comment=f"roadload road generate: S0={args.s0:g} m^3, theta={args.theta:g}, "
+            f"{'stationary' if args.stationary else 'gamma-modulated'}, "
+            f"seed={args.seed}",
+        )
+    print(f"wrote {out}: {profile.heights.size} samples, {profile.length_m:g} m")
+    return 0
+
+
+def _cmd_road_identify(args: argparse.Namespace) -> int:
+    from roadload import identify_profile, read_opencrg, read_profile_csv
+
+    path = Path(args.profile)
+    if not path.is_file():
+        raise CliError(f"{path}: no such file")
+    if path.suffix.lower() == ".crg":
+        distance, heights = read_opencrg(path)
+    else:
+        distance, heights = read_profile_csv(path)
+    step = float(distance[1] - distance[0]) if len(distance) > 1 else 0.0
+    stats = identify_profile(heights, step, section_length_m=args.section_length_m)
+    print(
+        f"length {stats.length_m:g} m, S0 {stats.s0:.4g} m^3 (ISO 8608 class "
+        f"{stats.iso_class}), theta {stats.theta:.3g}, IRI {stats.iri_m_per_km:.3g} m/km"
+    )
+    return 0
+
+
+# -- parser -----------------------------------------------------------------------------------
+def build_parser() -> argparse.ArgumentParser:
+    """Return the ``roadload`` argument parser."""
+    from roadload import __version__
+
+    parser = _Parser(prog="roadload", description="Road-induced fatigue loads across customers.")
+    parser.add_argument("--version", action="version", version=f"roadload {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    campaign = sub.add_parser("campaign", help="simulated campaigns and their populations")
+    csub = campaign.add_subparsers(dest="action", required=True, parser_class=_Parser)
+    run = csub.add_parser("run", help="run a campaign and write result.json")
+    run.add_argument("--region", help="region of the packaged reference data (A or B)")
+    run.add_argument("--dataset", help="region dataset JSON (reference_campaign.json layout)")
+    run.add_argument("--vehicle", help="vehicle.json (defaults: the documented vehicle)")
+    run.add_argument(
+        "--tyre-stiffness-factor",
+        type=_positive_float,
+        default=None,
+        help="multiply the tyre stiffness (e.g. 1.25)",
+    )
+    run.add_argument(
+        "--seed", type=_non_negative_int, default=1, help="seed of every random draw [1]"
+    )
+    run.add_argument(
+        "--workers", type=_positive_int, default=None, help="processes for the simulations [cores]"
+    )
+    run.add_argument("--out", required=True, help="result.json to write")
+    run.add_argument("--quiet", action="store_true", help="no progress bar or summary")
+    _add_setting_flags(run)
+    run.set_defaults(func=_cmd_campaign_run)
+
+    cmp = csub.add_parser("compare", help="life tables of populations against a reference")
+    cmp.add_argument("results", nargs="+", help="result.json files")
+    cmp.add_argument("--reference", required=True, help="result.json of the reference population")
+    cmp.add_argument(
+        "--design-quantile",
+        type=_finite_float,
+        default=None,
+        help="q* of the reference [its setting]",
+    )
+    cmp.add_argument(
+        "--criterion",
+        default=None,
+        help="sprung_acceleration, unsprung_acceleration or suspension_travel "
+        "[the first of the reference]",
+    )
+    cmp.add_argument("--json", default=None, help="also write the comparison as JSON here")
+    cmp.set_defaults(func=_cmd_campaign_compare)
+
+    road = sub.add_parser("road", help="random road profiles")
+    rsub = road.add_subparsers(dest="action", required=True, parser_class=_Parser)
+    gen = rsub.add_parser("generate", help="generate an ISO 8608 road profile")
+    gen.add_argument("--s0", type=_positive_float, required=True, help="S0, m^3 (e.g. 1e-4)")
+    gen.add_argument(
+        "--theta", type=_positive_float, default=1.0, help="gamma shape of section variances [1]"
+    )
+    gen.add_argument("--stationary", action="store_true", help="no gamma modulation")
+    gen.add_argument("--length-km", type=_positive_float, required=True, help="length, km")
+    gen.add_argument("--seed", type=_non_negative_int, default=1, help="seed [1]")
+    gen.add_argument("--spatial-step-m", type=_positive_float, default=0.05, help="[0.05]")
+    gen.add_argument(
+        "--band-per-m",
+        type=_positive_float,
+        nargs=2,
+        default=[0.01, 10.0],
+        metavar=("LOW", "HIGH"),
+        help="[0.01 10]",
+    )
+    gen.add_argument("--section-length-m", type=_positive_float, default=200.0, help="[200]")
+    gen.add_argument("--out", required=True, help="profile.csv or profile.crg")
+    gen.set_defaults(func=_cmd_road_generate)
+
+    ident = rsub.add_parser("identify", help="S0, theta, ISO class and IRI of a profile")
+    ident.add_argument("profile", help="profile .csv (distance_m,height_m) or .crg")
+    ident.add_argument("--section-length-m", type=_positive_float, default=200.0, help="[200]")
+    ident.set_defaults(func=_cmd_road_identify)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the ``roadload`` command; return its exit code."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        code: int = args.func(args)
+    except CliError as exc:
+        print(f"roadload: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except (ValueError, OSError) as exc:
+        # The library's input errors (DatasetError, SettingsError, ResultError, ...) are
+        # ValueErrors with a message made for the user.
+        message = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        if isinstance(exc, OSError) and exc.filename:
+            message = f"{exc.filename}: {exc.strerror}"
+        print(f"roadload: error: {message}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("roadload: interrupted", file=sys.stderr)
+        return 130
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())
