@@ -290,6 +290,18 @@ def limit_math_threads() -> None:
     threadpool_limits(limits=1)
 
 
+def warm_up_kernels(vehicle: Vehicle, settings: CampaignSettings) -> None:
+    """Load the compiled kernels a campaign uses, for the argument types it uses.
+
+    Called before a pool forks, so every pool process inherits machine code instead of each
+    loading it from the on-disk cache (about 0.3 s per process).
+    """
+    model = discretize(vehicle.quarter_car(SITUATIONS[0].payload), 1e-3, hold="foh")
+    response = simulate_discrete(model, np.zeros(16), outputs=settings.criteria)
+    for k in range(len(settings.criteria)):
+        pseudo_damage(np.ascontiguousarray(response[:, k]), settings.basquin_beta)
+
+
 def _run_chunk(
     args: tuple[RegionDataset, Vehicle, CampaignSettings, int, list[int]],
 ) -> SimulationBlock:
@@ -336,6 +348,7 @@ def run_simulations(
             for g in groups
         ]
         return SimulationBlock.concatenate(blocks)
+    warm_up_kernels(vehicle, settings)
     results: list[SimulationBlock] = []
     with ProcessPoolExecutor(
         max_workers=min(workers, len(groups)), initializer=limit_math_threads
