@@ -15,8 +15,6 @@ from typing import Final
 import numpy as np
 import numpy.typing as npt
 import scipy.fft
-import scipy.optimize
-import scipy.signal
 import scipy.special
 
 from roadload._iri import iri
@@ -86,7 +84,9 @@ def _welch(h: FloatArray, dx: float, segment_length_m: float) -> tuple[FloatArra
             "pass a shorter segment_length_m"
         )
     noverlap = nperseg // 2
-    freq, psd = scipy.signal.welch(
+    from scipy.signal import welch  # lazily: 0.4 s of import that campaigns never need
+
+    freq, psd = welch(
         h,
         fs=1.0 / dx,
         window="hann",
@@ -144,7 +144,9 @@ def _welch_dof(n_segments: int, nperseg: int) -> float:
     window with itself shifted by j hops (Welch 1967; Percival & Walden §6.17). For Hann at 50 %
     ``ρ_1 ≈ 1/36`` and ``ρ_j≥2 = 0``.
     """
-    window = scipy.signal.get_window("hann", nperseg)
+    from scipy.signal import get_window
+
+    window = get_window("hann", nperseg)
     hop = nperseg - nperseg // 2
     energy = float(np.dot(window, window))
     total = 0.0
@@ -513,7 +515,9 @@ def _gamma_shape_ml(log_moment: float) -> float:
         return math.inf
     if f(lo) <= 0.0:
         return lo
-    return float(scipy.optimize.brentq(f, lo, hi, xtol=1e-12, rtol=1e-10))
+    from scipy.optimize import brentq
+
+    return float(brentq(f, lo, hi, xtol=1e-12, rtol=1e-10))
 
 
 @dataclass(frozen=True)
@@ -681,7 +685,9 @@ def _corrected_theta(log_moment: float, model: ThetaBiasModel, n_sections: int) 
         lower = max(upper / 2.0, lo)
         f_lower = f(lower)
         if f_lower >= 0.0:
-            return float(scipy.optimize.brentq(f, lower, upper, xtol=1e-12, rtol=1e-9))
+            from scipy.optimize import brentq
+
+            return float(brentq(f, lower, upper, xtol=1e-12, rtol=1e-9))
         if f_lower < f_upper:  # past the maximum without reaching the observed value
             return upper
         upper, f_upper = lower, f_lower
