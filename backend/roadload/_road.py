@@ -256,20 +256,37 @@ class _Scratch(threading.local):
     """
 
     def __init__(self) -> None:
-        self.noise: FloatArray = np.empty(0)
-        self.work: npt.NDArray[np.float32] = np.empty(0, dtype=np.float32)
+        self.work: npt.NDArray[np.floating] = np.empty(0)
 
-    def buffers(self, size: int, single: bool) -> tuple[FloatArray, npt.NDArray[np.floating]]:
-        if self.noise.size != size:
-            self.noise = np.empty(size)
-        if not single:
-            return self.noise, self.noise
-        if self.work.size != size:
-            self.work = np.empty(size, dtype=np.float32)
-        return self.noise, self.work
+    def buffer(self, size: int, dtype: type[np.floating]) -> npt.NDArray[np.floating]:
+        if self.work.size != size or self.work.dtype != dtype:
+            self.work = np.empty(size, dtype=dtype)
+        return self.work
 
 
 _SCRATCH = _Scratch()
+
+
+_FFT_FACTORS = (1, 3, 5, 9, 15, 25)
+
+
+def fft_length(n: int) -> int:
+    """Return the FFT length used for an ``n``-sample profile: the smallest ``2^a · c >= n``.
+
+    ``c`` is one of 1, 3, 5, 9, 15, 25. Such lengths are mostly radix-2 and measured faster than
+    scipy's ``next_fast_len``, which accepts any 2·3·5·7·11-smooth length: for a 20 km profile at
+    0.05 m (n = 400 000 = 2^7·5^5) a single-precision rfft/irfft pair takes 4.9 ms at
+    409 600 = 2^14·25 against 5.6 ms at 400 000 on the reference machine.
+    """
+    if n < 1:
+        raise ValueError(f"n must be >= 1, got {n}")
+    best = 1 << max(0, (n - 1).bit_length())
+    for c in _FFT_FACTORS[1:]:
+        a = max(0, math.ceil(math.log2(n / c)))
+        while c << a < n:  # guard the float log against rounding
+            a += 1
+        best = min(best, c << a)
+    return best
 
 
 def section_bounds(
@@ -353,12 +370,13 @@ def generate_profile(
 
     Notes
     -----
-    With ``n`` samples and ``M = scipy.fft.next_fast_len(n, real=True)``:
+    With ``n`` samples and ``M = fft_length(n)``:
 
     1. ``r = rng.gamma(θ, 1/θ, J)`` for the ``J`` sections that cover the ``M`` samples (skipped
        when stationary). The ratios are *not* renormalised, so ``E[r_j] = 1`` holds over the
        ensemble, not within each profile.
-    2. ``w = rng.standard_normal(M)``; ``w_i ← sqrt(S0 · r_j) · w_i`` for sample i in section j.
+    2. ``w = rng.standard_normal(M, dtype)`` (float32 draws for ``precision="single"``, float64
+       for ``"double"``); ``w_i ← sqrt(S0 · r_j) · w_i`` for sample i in section j.
     3. ``h = IRFFT(|H(n_k)| · RFFT(w))`` with ``|H(n_k)| = sqrt(Gd(n_k; S0=1) / (2Δx))`` for
        ``n_k = k / (MΔx)`` inside the band and 0 outside; the first ``n`` samples are kept.
 
@@ -390,7 +408,7 @@ def generate_profile(
             f"lower edge ({1.0 / lo:g} m) and two samples"
         )
 
-    n_fft = scipy.fft.next_fast_len(n, real=True)
+    n_fft = fft_length(n)
     bounds = section_bounds(n_fft, section_length_m, spatial_step_m)
     n_sections_fft = bounds.size - 1
     if stationary:
@@ -398,28 +416,25 @@ def generate_profile(
     else:
         ratios = rng.gamma(theta, 1.0 / theta, n_sections_fft)
     single = precision == "single"
-    noise, work = _SCRATCH.buffers(n_fft, single)
-    rng.standard_normal(out=noise)  # the same draws as rng.standard_normal(n_fft)
+    # Single precision draws float32 normals straight into the FFT buffer: the FFT is float32
+    # anyway, and the float32 ziggurat plus no cast pass save ~0.8 ms of a 20 km profile.
+    work = _SCRATCH.buffer(n_fft, np.float32 if single else np.float64)
+    rng.standard_normal(dtype=work.dtype.type, out=work)  # = rng.standard_normal(M, dtype)
 
     amplitude = _unit_amplitude(n_fft, spatial_step_m, (lo, hi), float(waviness), single)
-    scale = np.sqrt(s0 * ratios)
-    # Scale the noise section by section; in single precision the multiply also casts, so the
-    # float32 copy costs no extra pass over the data.
+    scale = np.sqrt(s0 * ratios).astype(work.dtype)
+    # Scale the noise section by section, in place.
     per_section = int(bounds[1] - bounds[0])
     regular = bool(np.all(np.diff(bounds[:-1]) == per_section)) if n_sections_fft > 1 else True
     full = (n_fft // per_section) if regular else 0
     if full:
         m = full * per_section
-        np.multiply(
-            noise[:m].reshape(full, per_section),
-            scale[:full, None],
-            out=work[:m].reshape(full, per_section),
-        )
+        w2 = work[:m].reshape(full, per_section)
+        np.multiply(w2, scale[:full, None], out=w2)
         if m < n_fft:
-            np.multiply(noise[m:], scale[full], out=work[m:])
+            np.multiply(work[m:], scale[full], out=work[m:])
     else:
-        counts = np.diff(bounds)
-        np.multiply(noise, np.repeat(scale, counts), out=work)
+        np.multiply(work, np.repeat(scale, np.diff(bounds)), out=work)
 
     spectrum = scipy.fft.rfft(work, workers=1, overwrite_x=True)
     spectrum *= amplitude

@@ -14,6 +14,7 @@ from roadload._road import (
     ISO_CLASS_GEOMETRIC_MEAN,
     N0_PER_M,
     RoadProfile,
+    fft_length,
     generate_profile,
     iso8608_class,
     iso8608_psd,
@@ -124,17 +125,21 @@ def test_same_seed_same_profile_different_seed_different() -> None:
 
 
 def _reference_profile(
-    s0: float, theta: float, n: int, seed: int, stationary: bool, band: tuple[float, float]
+    s0: float,
+    theta: float,
+    n: int,
+    seed: int,
+    stationary: bool,
+    band: tuple[float, float],
+    dtype: type = np.float64,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Straightforward float64 implementation of the documented recipe (numpy.fft, no caching)."""
-    import scipy.fft
-
     rng = np.random.default_rng(seed)
-    m = scipy.fft.next_fast_len(n, real=True)
+    m = fft_length(n)
     per_section = 4000  # 200 m / 0.05 m
     n_sections = -(-m // per_section)
     ratios = np.ones(n_sections) if stationary else rng.gamma(theta, 1.0 / theta, n_sections)
-    noise = rng.standard_normal(m)
+    noise = rng.standard_normal(m, dtype=dtype).astype(np.float64)
     section = np.arange(m) // per_section
     modulated = noise * np.sqrt(s0 * ratios[section])
     freq = np.fft.rfftfreq(m, DX)
@@ -155,8 +160,8 @@ def test_generation_follows_the_documented_recipe_and_draw_order(stationary: boo
     """
     n = 30_000
     band = (0.01, 10.0)
-    ref, ratios = _reference_profile(1e-4, 0.7, n, 11, stationary, band)
-    for precision, tol in (("single", 1e-5), ("double", 1e-10)):
+    for precision, tol, dtype in (("single", 1e-5, np.float32), ("double", 1e-10, np.float64)):
+        ref, ratios = _reference_profile(1e-4, 0.7, n, 11, stationary, band, dtype)
         p = generate_profile(
             1e-4,
             0.7,
@@ -276,3 +281,17 @@ def test_road_profile_validates_shapes() -> None:
         RoadProfile(np.zeros((2, 2)), DX, 200.0, np.ones(1))
     with pytest.raises(ValueError, match="spatial_step_m"):
         RoadProfile(np.zeros(4), 0.0, 200.0, np.ones(1))
+
+
+def test_fft_length_is_the_smallest_mostly_radix_2_length() -> None:
+    assert fft_length(400_000) == 409_600  # 2^14 · 25
+    assert fft_length(1) == 1 and fft_length(3) == 3 and fft_length(1000) == 1024
+    for n in range(1, 5000, 37):
+        m = fft_length(n)
+        assert m >= n
+        k = m
+        while k % 2 == 0:
+            k //= 2
+        assert k in (1, 3, 5, 9, 15, 25)
+        # nothing of that form lies between n and m
+        assert all(c << a < n or c << a >= m for c in (1, 3, 5, 9, 15, 25) for a in range(20))
