@@ -883,7 +883,8 @@ def simulate_discrete(
         state = np.array(x0, dtype=np.float64).reshape(-1)
         if state.shape != (4,) or not np.all(np.isfinite(state)):
             raise ValueError("x0 must be 4 finite numbers (the model's state coordinates)")
-    out = np.empty((uu.size, m))
+    # Column-major: each output is contiguous, so rainflow reads it without a copy.
+    out = np.empty((m, uu.size)).T
     modal = model._modal
     if modal is not None:
         finite = _modal_kernel(
