@@ -1,0 +1,1 @@
+"""Campaigns, their chunks of simulated customers, and comparisons between campaigns."""

@@ -1,0 +1,1 @@
+"""Regions and their immutable, versioned datasets (road statistics, usage, survey)."""

@@ -1,0 +1,149 @@
+"""Database plumbing: the declarative base, column types, engine and session factories.
+
+SQLite (the embedded default) and PostgreSQL via psycopg 3 (production) are supported. Floats are
+always ``Double`` (float64 / DOUBLE PRECISION) and timestamps are timezone-aware UTC on both.
+"""
+
+from __future__ import annotations
+
+import sqlite3
+from collections.abc import Iterable
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any, ClassVar
+
+from sqlalchemy import JSON, DateTime, Double, Engine, MetaData, create_engine, event
+from sqlalchemy.engine import URL, Dialect, make_url
+from sqlalchemy.orm import DeclarativeBase, Session, sessionmaker
+from sqlalchemy.pool import ConnectionPoolEntry
+from sqlalchemy.types import TypeDecorator
+
+from roadload_service.settings import Settings
+
+# Deterministic constraint names: Alembic's SQLite batch mode recreates tables and must be able to
+# name every constraint, and a migration written today must match the models tomorrow.
+NAMING_CONVENTION = {
+    "ix": "ix_%(table_name)s_%(column_0_N_name)s",
+    "uq": "uq_%(table_name)s_%(column_0_N_name)s",
+    "ck": "ck_%(table_name)s_%(constraint_name)s",
+    "fk": "fk_%(table_name)s_%(column_0_name)s_%(referred_table_name)s",
+    "pk": "pk_%(table_name)s",
+}
+
+
+def utcnow() -> datetime:
+    """Return the current time as an aware UTC datetime."""
+    return datetime.now(UTC)
+
+
+class UTCDateTime(TypeDecorator[datetime]):
+    """An aware-UTC timestamp on every backend.
+
+    PostgreSQL stores ``timestamptz``; SQLite has no time-zone type, so values are converted to
+    UTC before they are written and marked UTC when read. Naive datetimes are refused: guessing
+    their zone is how timestamps silently shift by hours.
+    """
+
+    impl = DateTime(timezone=True)
+    cache_ok = True
+
+    def process_bind_param(self, value: datetime | None, dialect: Dialect) -> datetime | None:
+        """Convert an aware datetime to UTC; refuse naive ones."""
+        if value is None:
+            return None
+        if value.tzinfo is None or value.utcoffset() is None:
+            raise ValueError(f"naive datetime {value!r}: timestamps must be timezone-aware")
+        value = value.astimezone(UTC)
+        # SQLite's DATETIME stores no offset; store the UTC wall time.
+        return value.replace(tzinfo=None) if dialect.name == "sqlite" else value
+
+    def process_result_value(self, value: datetime | None, dialect: Dialect) -> datetime | None:
+        """Return an aware UTC datetime."""
+        if value is None:
+            return None
+        if value.tzinfo is None:
+            return value.replace(tzinfo=UTC)
+        return value.astimezone(UTC)
+
+
+class Base(DeclarativeBase):
+    """Declarative base of every table; floats are float64 and datetimes aware UTC."""
+
+    metadata = MetaData(naming_convention=NAMING_CONVENTION)
+    type_annotation_map: ClassVar[dict[Any, Any]] = {
+        float: Double(),
+        datetime: UTCDateTime(),
+        dict[str, Any]: JSON(),
+        list[Any]: JSON(),
+    }
+
+
+def one_of(column: str, values: Iterable[str]) -> str:
+    """Return the SQL of a CHECK that ``column`` takes one of ``values``.
+
+    Enumerations are short strings with a CHECK rather than native PostgreSQL enums, so adding a
+    value later is a one-line migration on both databases.
+    """
+    return f"{column} IN ({', '.join(repr(str(v)) for v in values)})"
+
+
+def _is_sqlite(url: URL) -> bool:
+    return url.get_backend_name() == "sqlite"
+
+
+def create_db_engine(settings: Settings, **kwargs: Any) -> Engine:
+    """Create the engine of ``settings.database_url``.
+
+    Parameters
+    ----------
+    settings : Settings
+        Supplies the URL, the data directory (created for a SQLite file) and the busy timeout.
+    **kwargs
+        Passed to `sqlalchemy.create_engine` (e.g. ``poolclass``).
+
+    Returns
+    -------
+    sqlalchemy.Engine
+        For SQLite: WAL journal, busy timeout, foreign keys on, and transactions begun by
+        SQLAlchemy (see Notes). For PostgreSQL: pre-ping so a restarted server is survived.
+
+    Notes
+    -----
+    Python's ``sqlite3`` module begins transactions lazily and on its own terms, which breaks
+    SAVEPOINTs and makes SELECTs run outside the transaction. Following SQLAlchemy's documented
+    recipe, the driver's handling is switched off and SQLAlchemy emits ``BEGIN`` itself.
+    """
+    url = make_url(settings.database_url)
+    if _is_sqlite(url):
+        if url.database and url.database != ":memory:":
+            Path(url.database).parent.mkdir(parents=True, exist_ok=True)
+        engine = create_engine(url, **kwargs)
+        timeout = int(settings.sqlite_busy_timeout_ms)
+
+        @event.listens_for(engine, "connect")
+        def _sqlite_connect(dbapi_conn: sqlite3.Connection, _: ConnectionPoolEntry) -> None:
+            dbapi_conn.isolation_level = None
+            cursor = dbapi_conn.cursor()
+            # WAL lets readers (the dashboard) proceed while a worker writes; the busy timeout
+            # makes concurrent writers wait for the lock instead of failing at once.
+            cursor.execute("PRAGMA journal_mode=WAL")
+            cursor.execute(f"PRAGMA busy_timeout={timeout}")
+            # SQLite ignores foreign keys unless asked, per connection.
+            cursor.execute("PRAGMA foreign_keys=ON")
+            cursor.close()
+
+        @event.listens_for(engine, "begin")
+        def _sqlite_begin(conn: Any) -> None:
+            conn.exec_driver_sql("BEGIN")
+
+        return engine
+    kwargs.setdefault("pool_pre_ping", True)
+    return create_engine(url, **kwargs)
+
+
+def session_factory(engine: Engine) -> sessionmaker[Session]:
+    """Return a session factory bound to ``engine``.
+
+    ``expire_on_commit=False`` so objects returned by a service stay readable after its commit.
+    """
+    return sessionmaker(bind=engine, expire_on_commit=False)

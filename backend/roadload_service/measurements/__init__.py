@@ -1,0 +1,1 @@
+"""Uploaded measurement files (profiles, vehicle signals)."""

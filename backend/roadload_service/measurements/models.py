@@ -1,0 +1,38 @@
+"""The measurements table; the files themselves live in the data directory."""
+
+from __future__ import annotations
+
+from datetime import datetime
+
+from sqlalchemy import BigInteger, CheckConstraint, ForeignKey, Index, String
+from sqlalchemy.orm import Mapped, mapped_column
+
+from roadload import ROAD_TYPES
+from roadload_service.db import Base, one_of, utcnow
+
+
+class Measurement(Base):
+    """One uploaded file: where it is stored, its hash and what it was recorded on."""
+
+    __tablename__ = "measurements"
+    __table_args__ = (
+        CheckConstraint(
+            f"road_type IS NULL OR {one_of('road_type', ROAD_TYPES)}", name="road_type"
+        ),
+        CheckConstraint("size_bytes >= 0", name="size_nonnegative"),
+        Index(None, "owner_id", "created_at"),
+        Index(None, "region_id"),
+        Index(None, "sha256"),
+    )
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    owner_id: Mapped[int] = mapped_column(ForeignKey("users.id", ondelete="RESTRICT"))
+    original_filename: Mapped[str] = mapped_column(String(255))
+    # Relative to the data directory, so the directory can move.
+    stored_path: Mapped[str] = mapped_column(String(512))
+    sha256: Mapped[str] = mapped_column(String(64))
+    size_bytes: Mapped[int] = mapped_column(BigInteger)
+    format: Mapped[str] = mapped_column(String(32))
+    region_id: Mapped[int | None] = mapped_column(ForeignKey("regions.id", ondelete="SET NULL"))
+    road_type: Mapped[str | None] = mapped_column(String(16))
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)

@@ -1,0 +1,1 @@
+"""Revision scripts (a package so they are installed with roadload_service)."""

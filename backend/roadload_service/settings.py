@@ -1,0 +1,74 @@
+"""The service's one typed configuration, read from ``ROADLOAD_*`` environment variables."""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from pathlib import Path
+
+from pydantic import Field, SecretStr, model_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class Settings(BaseSettings):
+    """Service configuration.
+
+    Every field can be set with an environment variable ``ROADLOAD_<FIELD>`` (case-insensitive)
+    or passed to the constructor (tests do).
+
+    Attributes
+    ----------
+    data_dir : pathlib.Path
+        Where files live: the embedded databases, uploads, survey arrays, campaign results.
+    database_url : str
+        SQLAlchemy URL of the application database. Default: the SQLite file ``roadload.db`` in
+        `data_dir`. PostgreSQL: ``postgresql+psycopg://user:password@host:5432/db``.
+    broker_url : str
+        Celery broker URL. Default: kombu's SQLAlchemy transport on ``broker.sqlite`` in
+        `data_dir`, a file of its own so queue traffic never contends with the app's locks.
+    admin_password : pydantic.SecretStr or None
+        Password of the bootstrap ``admin`` user; when unset the seed generates one.
+    max_upload_bytes : int
+        Largest accepted measurement upload, bytes.
+    pagination_max_limit : int
+        Largest page a list endpoint returns.
+    max_virtual_customers, max_simulations_per_situation : int
+        Upper bounds of a campaign's size, so one request cannot occupy the workers for days.
+    sqlite_busy_timeout_ms : int
+        How long a SQLite connection waits for a lock before failing, ms.
+    """
+
+    model_config = SettingsConfigDict(env_prefix="ROADLOAD_", extra="ignore")
+
+    data_dir: Path = Path("./roadload-data")
+    database_url: str = ""
+    broker_url: str = ""
+    admin_password: SecretStr | None = None
+    max_upload_bytes: int = Field(default=512 * 1024 * 1024, gt=0)
+    pagination_max_limit: int = Field(default=500, gt=0)
+    max_virtual_customers: int = Field(default=100_000, gt=0)
+    max_simulations_per_situation: int = Field(default=1_000, gt=0)
+    sqlite_busy_timeout_ms: int = Field(default=30_000, ge=0)
+
+    @model_validator(mode="after")
+    def _fill_defaults(self) -> Settings:
+        # The defaults depend on data_dir, so they are filled after it is known. An absolute path
+        # keeps the URLs valid whatever the working directory of a worker subprocess is.
+        root = self.data_dir.expanduser().resolve()
+        self.data_dir = root
+        if not self.database_url:
+            self.database_url = f"sqlite:///{root / 'roadload.db'}"
+        if not self.broker_url:
+            self.broker_url = f"sqla+sqlite:///{root / 'broker.sqlite'}"
+        return self
+
+
+@lru_cache(maxsize=1)
+def get_settings() -> Settings:
+    """Return the process's settings, read once from the environment.
+
+    Returns
+    -------
+    Settings
+        The same object on every call; ``get_settings.cache_clear()`` re-reads the environment.
+    """
+    return Settings()

@@ -1,0 +1,1 @@
+"""Vehicles: the quarter-car parameters of ``vehicle.json``."""
