@@ -17,8 +17,8 @@ import numpy as np
 import numpy.typing as npt
 
 from roadload._datasets import RegionDataset
-from roadload._quarter_car import Vehicle, discretize, simulate_discrete
-from roadload._rainflow import pseudo_damage
+from roadload._fused import simulate_damage
+from roadload._quarter_car import Vehicle, discretize
 from roadload._road import RoadProfile, generate_profile
 from roadload._settings import CampaignSettings
 from roadload._situations import N_SITUATIONS, SITUATIONS
@@ -136,8 +136,16 @@ def _truncated_normal(
 
 
 def _situation_road(
-    dataset: RegionDataset, settings: CampaignSettings, seed: int, customer: int, situation: int
+    dataset: RegionDataset,
+    settings: CampaignSettings,
+    seed: int,
+    customer: int,
+    situation: int,
+    *,
+    dtype: npt.DTypeLike = np.float64,
 ) -> tuple[float, float, RoadProfile]:
+    # dtype only changes the storage of the heights: float32 holds the very values of the
+    # single-precision generator, which float64 (for callers who keep the profile) widens.
     stats = dataset.road_types[SITUATIONS[situation].road_type]
     rng = customer_generator(seed, customer, 1 + situation)
     s0 = _truncated_normal(
@@ -163,6 +171,7 @@ def _situation_road(
         spatial_step_m=settings.spatial_step_m,
         band_per_m=settings.band_per_m,
         section_length_m=settings.section_length_m,
+        dtype=dtype,
     )
     return s0, theta, profile
 
@@ -218,7 +227,8 @@ def simulate_customers(
 ) -> SimulationBlock:
     """Simulate the given customers over all 15 situations.
 
-    Only one profile (and its responses) is alive at a time, whatever the campaign size.
+    Only one profile is alive at a time, whatever the campaign size, and the responses are never
+    stored: `roadload._fused.simulate_damage` counts them as it simulates.
 
     Parameters
     ----------
@@ -256,15 +266,20 @@ def simulate_customers(
         for j, situation in enumerate(SITUATIONS):
             if should_cancel is not None and should_cancel():
                 raise CampaignCancelled(f"cancelled before customer {customer}, situation {j}")
+            # float32 heights: the generator's own values, read by the fused kernel without a
+            # 3.2 MB float64 copy per 20 km (the damage equals that of the float64 heights).
             s0[row, j], theta[row, j], profile = _situation_road(
-                dataset, settings, seed, int(customer), j
+                dataset, settings, seed, int(customer), j, dtype=np.float32
             )
             dt = settings.spatial_step_m / (speed[row, j] / 3.6)
             model = discretize(cars[situation.payload], dt, hold="foh")
-            response = simulate_discrete(model, profile.heights, outputs=criteria)
+            # One pass: simulation and rainflow counting of every criterion, no response stored.
+            values = simulate_damage(
+                model, profile.heights, settings.basquin_beta, outputs=criteria
+            )
             for k, criterion in enumerate(criteria):
-                damage[criterion][row, j] = pseudo_damage(response[:, k], settings.basquin_beta)
-            del profile, response
+                damage[criterion][row, j] = values[k]
+            del profile
             if progress is not None:
                 progress(1)
     return SimulationBlock(indices=idx, damage=damage, s0=s0, theta=theta, speed_kmh=speed)
@@ -297,9 +312,10 @@ def warm_up_kernels(vehicle: Vehicle, settings: CampaignSettings) -> None:
     loading it from the on-disk cache (about 0.3 s per process).
     """
     model = discretize(vehicle.quarter_car(SITUATIONS[0].payload), 1e-3, hold="foh")
-    response = simulate_discrete(model, np.zeros(16), outputs=settings.criteria)
-    for k in range(len(settings.criteria)):
-        pseudo_damage(np.ascontiguousarray(response[:, k]), settings.basquin_beta)
+    # float32, as `simulate_customers` feeds it; simulate_damage compiles one variant per dtype.
+    simulate_damage(
+        model, np.zeros(16, dtype=np.float32), settings.basquin_beta, outputs=settings.criteria
+    )
 
 
 def _run_chunk(
@@ -343,10 +359,14 @@ def run_simulations(
         raise ValueError(f"workers must be >= 1, got {workers}")
     groups = split_indices(n, chunks if chunks is not None else n)
     if workers == 1:
-        blocks = [
-            simulate_customers(dataset, vehicle, settings, seed, g, progress=progress)
-            for g in groups
-        ]
+        from threadpoolctl import threadpool_limits
+
+        # In this process, but only for the duration: the caller's own BLAS setting is restored.
+        with threadpool_limits(limits=1):
+            blocks = [
+                simulate_customers(dataset, vehicle, settings, seed, g, progress=progress)
+                for g in groups
+            ]
         return SimulationBlock.concatenate(blocks)
     warm_up_kernels(vehicle, settings)
     results: list[SimulationBlock] = []

@@ -19,7 +19,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import lru_cache
 from types import MappingProxyType
-from typing import Final, Literal
+from typing import Any, Final, Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -36,6 +36,7 @@ __all__ = [
 ]
 
 FloatArray = npt.NDArray[np.float64]
+HeightArray = npt.NDArray[np.floating[Any]]
 
 N0_PER_M: float = 0.1
 """Reference spatial frequency n0 of ISO 8608, cycles/m."""
@@ -180,8 +181,9 @@ class RoadProfile:
 
     Attributes
     ----------
-    heights : numpy.ndarray of float64
-        Elevation, m, shape (n,), sample i at distance ``i · spatial_step_m``.
+    heights : numpy.ndarray of float64 (or float32)
+        Elevation, m, shape (n,), sample i at distance ``i · spatial_step_m``. float64 unless
+        `generate_profile` was asked for ``dtype=np.float32``.
     spatial_step_m : float
         Sampling step Δx, m.
     section_length_m : float
@@ -191,7 +193,7 @@ class RoadProfile:
         ones for a stationary profile.
     """
 
-    heights: FloatArray
+    heights: HeightArray
     spatial_step_m: float
     section_length_m: float
     section_ratios: FloatArray
@@ -328,6 +330,7 @@ def generate_profile(
     stationary: bool = False,
     waviness: float = 2.0,
     precision: Literal["single", "double"] = "single",
+    dtype: npt.DTypeLike = np.float64,
 ) -> RoadProfile:
     """Generate one piecewise-stationary road profile.
 
@@ -356,11 +359,18 @@ def generate_profile(
     precision : {"single", "double"}
         Floating-point precision of the FFT filter. ``"single"`` (default) is about 30 % faster;
         its error is ~3e-7 of the profile's standard deviation (``docs/road_model.md``).
+    dtype : {numpy.float64, numpy.float32}
+        dtype of the returned heights. float64 (default) casts the single-precision FFT output
+        into a new array. float32 with ``precision="single"`` hands over the FFT output itself,
+        the very values the float64 default holds, without that 3.2 MB write; a consumer that
+        reads float32 (``roadload._fused.simulate_damage``) saves the pass. With
+        ``precision="double"`` float32 rounds the heights.
 
     Returns
     -------
     RoadProfile
-        Heights (read-only, float64, shape (n,)) and the ratios of the sections that overlap them.
+        Heights (read-only, of ``dtype``, shape (n,)) and the ratios of the sections that overlap
+        them.
 
     Raises
     ------
@@ -396,6 +406,12 @@ def generate_profile(
         raise ValueError(f"waviness must be finite, got {waviness!r}")
     if precision not in ("single", "double"):
         raise ValueError(f"precision must be 'single' or 'double', got {precision!r}")
+    try:
+        out_dtype = np.dtype(dtype)
+    except TypeError:
+        raise ValueError(f"dtype must be float64 or float32, got {dtype!r}") from None
+    if out_dtype not in (np.dtype(np.float64), np.dtype(np.float32)):
+        raise ValueError(f"dtype must be float64 or float32, got {dtype!r}")
     if section_length_m < spatial_step_m:
         raise ValueError(
             f"section_length_m={section_length_m} is shorter than spatial_step_m={spatial_step_m}"
@@ -439,8 +455,9 @@ def generate_profile(
     spectrum = scipy.fft.rfft(work, workers=1, overwrite_x=True)
     spectrum *= amplitude
     shaped = scipy.fft.irfft(spectrum, n_fft, workers=1, overwrite_x=True)
-    # A fresh float64 array owned by the profile (the double-precision irfft output is already one).
-    heights = shaped[:n].astype(np.float64) if single else shaped[:n]
+    # irfft returns a fresh array (never the scratch buffer), so the profile may own a view of it
+    # when no cast is asked for; otherwise the cast makes a fresh array.
+    heights = shaped[:n] if shaped.dtype == out_dtype else shaped[:n].astype(out_dtype)
     heights.flags.writeable = False
 
     n_kept = int(np.searchsorted(bounds[:-1], n, side="left"))

@@ -1,0 +1,277 @@
+"""Fused simulation + rainflow damage: the separate path's numbers, bit for bit, in one pass.
+
+The reference is the definition of the campaign's criterion: ``simulate_discrete`` into memory,
+then ``pseudo_damage`` of each column. The fused kernel repeats the recursion's arithmetic term
+by term and reuses the rainflow stack, so equality is asserted exactly, not to a tolerance.
+"""
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+import scipy.linalg
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from roadload import (
+    DEFAULT_VEHICLE,
+    OUTPUTS,
+    CampaignSettings,
+    DiscreteModel,
+    customer_speeds,
+    discretize,
+    generate_profile,
+    pseudo_damage,
+    reference_region,
+    simulate_customers,
+    simulate_discrete,
+)
+from roadload._campaign import _situation_road, warm_up_kernels
+from roadload._fused import simulate_damage
+from roadload._situations import SITUATIONS
+
+DX = 0.05  # m
+SUBSETS = [c for r in range(1, 5) for c in itertools.combinations(OUTPUTS, r)]
+SUBSETS += [tuple(reversed(OUTPUTS)), ("unsprung_acceleration", "suspension_travel")]
+
+
+def separate(model: DiscreteModel, u: np.ndarray, beta: float,
+             outputs: tuple[str, ...]) -> np.ndarray:
+    """The reference: the float64 heights simulated into memory, each column counted."""
+    y = simulate_discrete(model, np.asarray(u, dtype=np.float64), outputs=outputs)
+    return np.array([pseudo_damage(y[:, k], beta) for k in range(len(outputs))])
+
+
+def assert_same(model: DiscreteModel, u: np.ndarray, beta: float, outputs: tuple[str, ...]) -> None:
+    got = simulate_damage(model, u, beta, outputs=outputs)
+    want = separate(model, u, beta, outputs)
+    assert got.shape == (len(outputs),) and got.dtype == np.float64
+    np.testing.assert_array_equal(got, want, err_msg=f"{outputs}, beta={beta}, {u.dtype}")
+
+
+def feedthrough(phi: np.ndarray) -> DiscreteModel:
+    """A model whose outputs are affine in the input (C = 0): ties and plateaus of u survive."""
+    return DiscreteModel(phi=phi, gamma=np.array([0.3, -0.2, 0.1, 0.4]), c=np.zeros((4, 4)),
+                         d=np.array([1.0, -2.0, 0.5, 3.0]), dt=0.01, hold="zoh")
+
+
+def dense_model() -> DiscreteModel:
+    # two modes with the same decay rate |z|: no ordering splits them (see test_quarter_car)
+    rot = np.array([[math.cos(0.1), -math.sin(0.1)], [math.sin(0.1), math.cos(0.1)]])
+    rng = np.random.default_rng(5)
+    return DiscreteModel(phi=0.99 * scipy.linalg.block_diag(rot, rot.T @ rot.T),
+                         gamma=rng.standard_normal(4), c=rng.standard_normal((4, 4)),
+                         d=rng.standard_normal(4), dt=0.01, hold="zoh")
+
+
+MODAL_TIES = feedthrough(np.diag([0.9, 0.8, 0.3, 0.2]))
+DENSE_TIES = feedthrough(0.5 * np.eye(4))  # equal moduli: no block-diagonal form
+DENSE = dense_model()
+
+
+def test_fixture_models_take_the_intended_kernels() -> None:
+    assert MODAL_TIES._modal is not None
+    assert DENSE_TIES._modal is None and DENSE._modal is None
+
+
+# ------------------------------------------------------------------------------------------------
+# Real roads
+# ------------------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def road() -> np.ndarray:
+    """A 4 km city road as the campaign makes it: the float32 output of the generator."""
+    profile = generate_profile(1.1e-4, 1.28, 4_000.0, np.random.default_rng(11), dtype=np.float32)
+    assert profile.heights.dtype == np.float32
+    return profile.heights
+
+
+@pytest.mark.parametrize("hold", ["foh", "zoh"])
+@pytest.mark.parametrize("speed_kmh", [25.0, 50.0, 90.0])
+def test_real_road_all_outputs_betas_and_dtypes(road: np.ndarray, speed_kmh: float,
+                                                hold: str) -> None:
+    model = discretize(DEFAULT_VEHICLE.quarter_car("50%"), DX / (speed_kmh / 3.6), hold=hold)
+    assert model._modal is not None
+    for outputs in SUBSETS:
+        for beta in (3.5, 6.0):
+            assert_same(model, road, beta, outputs)
+            assert_same(model, road.astype(np.float64), beta, outputs)
+
+
+def test_real_road_dense_kernel(road: np.ndarray) -> None:
+    model = discretize(DEFAULT_VEHICLE.quarter_car("0%"), DX / (50 / 3.6))
+    model.__dict__["_modal"] = None  # empty the cached modal form: simulate_* take the dense kernel
+    for outputs in (OUTPUTS, ("sprung_acceleration", "unsprung_acceleration")):
+        for beta in (3.5, 6.0):
+            assert_same(model, road, beta, outputs)
+            assert_same(model, road.astype(np.float64), beta, outputs)
+
+
+def test_full_length_profile_float32_equals_float64_path() -> None:
+    """A 20 km profile (many blocks): float32 heights give the damage of the float64 ones."""
+    kw = dict(s0=2e-4, theta=1.0, length_m=20_000.0)
+    h64 = generate_profile(rng=np.random.default_rng(3), **kw).heights
+    h32 = generate_profile(rng=np.random.default_rng(3), dtype=np.float32, **kw).heights
+    assert h64.dtype == np.float64 and h32.dtype == np.float32
+    np.testing.assert_array_equal(h32.astype(np.float64), h64)  # the same values, two storages
+    model = discretize(DEFAULT_VEHICLE.quarter_car("100%"), DX / (70 / 3.6))
+    outputs = ("sprung_acceleration", "unsprung_acceleration")
+    want = separate(model, h64, 6.0, outputs)
+    np.testing.assert_array_equal(simulate_damage(model, h32, 6.0, outputs=outputs), want)
+    np.testing.assert_array_equal(simulate_damage(model, h64, 6.0, outputs=outputs), want)
+
+
+def test_generate_profile_dtype_option() -> None:
+    p = generate_profile(1e-4, 1.0, 400.0, np.random.default_rng(0), dtype=np.float32)
+    assert p.heights.dtype == np.float32 and not p.heights.flags.writeable
+    d = generate_profile(1e-4, 1.0, 400.0, np.random.default_rng(0), precision="double",
+                         dtype="float32")
+    assert d.heights.dtype == np.float32
+    for bad in (np.int64, "complex128", "nonsense"):
+        with pytest.raises(ValueError, match="dtype"):
+            generate_profile(1e-4, 1.0, 400.0, np.random.default_rng(0), dtype=bad)
+
+
+# ------------------------------------------------------------------------------------------------
+# Short and degenerate signals
+# ------------------------------------------------------------------------------------------------
+
+tie_ints = st.integers(min_value=-3, max_value=3).map(lambda k: 0.01 * k)
+smooth = st.floats(min_value=-0.25, max_value=0.25, allow_nan=False)
+heights = st.one_of(
+    st.lists(tie_ints, min_size=1, max_size=60),  # plateaus and ties
+    st.lists(smooth, min_size=1, max_size=60),
+    st.lists(st.one_of(tie_ints, smooth), min_size=1, max_size=5),  # 1–5 samples
+    st.builds(lambda v, n: [v] * n, smooth, st.integers(1, 30)),  # constant signals
+    st.builds(lambda a, b: a + b, st.lists(tie_ints, max_size=20).map(lambda v: [0.0] * 5 + v),
+              st.lists(smooth, max_size=20)),  # at rest first: a plateau in every output
+)
+models = st.sampled_from(
+    [
+        MODAL_TIES,
+        DENSE_TIES,
+        DENSE,
+        discretize(DEFAULT_VEHICLE.quarter_car("0%"), DX / (25 / 3.6), hold="foh"),
+        discretize(DEFAULT_VEHICLE.quarter_car("100%"), DX / (90 / 3.6), hold="zoh"),
+    ]
+)
+
+
+@settings(max_examples=400, deadline=None)
+@given(
+    heights,
+    models,
+    st.sampled_from(SUBSETS),
+    st.sampled_from([0.0, 1.0, 2.7, 3.5, 6.0]),
+    st.sampled_from([np.float32, np.float64]),
+)
+def test_random_short_signals(u: list[float], model: DiscreteModel, outputs: tuple[str, ...],
+                              beta: float, dtype: type) -> None:
+    assert_same(model, np.array(u, dtype=dtype), beta, outputs)
+
+
+def test_constant_road_gives_zero_damage() -> None:
+    model = discretize(DEFAULT_VEHICLE.quarter_car("50%"), DX / (50 / 3.6))
+    u = np.full(5000, 0.37)
+    np.testing.assert_array_equal(simulate_damage(model, u, 6.0, outputs=OUTPUTS), np.zeros(4))
+    np.testing.assert_array_equal(simulate_damage(model, u[:1], 6.0, outputs=OUTPUTS), np.zeros(4))
+
+
+def test_input_conversions() -> None:
+    model = discretize(DEFAULT_VEHICLE.quarter_car("50%"), DX / (50 / 3.6))
+    u = np.sin(np.arange(300) * 0.3) * 0.01
+    want = separate(model, u, 6.0, ("sprung_acceleration",))
+    for given_u in (list(u), u[::-1][::-1].copy(), np.repeat(u, 2)[::2]):  # list, non-contiguous
+        got = simulate_damage(model, given_u, 6.0, outputs=("sprung_acceleration",))
+        np.testing.assert_array_equal(got, want)
+    ints = np.arange(50) % 7
+    np.testing.assert_array_equal(simulate_damage(model, ints, 3.5, outputs=OUTPUTS),
+                                  separate(model, ints, 3.5, OUTPUTS))
+
+
+# ------------------------------------------------------------------------------------------------
+# Errors and the separate-path fallback
+# ------------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+@pytest.mark.parametrize("where", [0, 1, 2500, 4999])
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_non_finite_heights_raise_as_simulate_discrete(bad: float, where: int,
+                                                       dtype: type) -> None:
+    model = discretize(DEFAULT_VEHICLE.quarter_car("50%"), DX / (50 / 3.6))
+    u = np.zeros(5000, dtype=dtype)
+    u[where] = bad
+    with pytest.raises(ValueError, match=f"road heights must be finite: sample {where}"):
+        simulate_damage(model, u, 6.0, outputs=("sprung_acceleration",))
+
+
+def test_bad_arguments_raise() -> None:
+    model = discretize(DEFAULT_VEHICLE.quarter_car("50%"), DX / (50 / 3.6))
+    u = np.zeros(10)
+    with pytest.raises(ValueError, match="empty"):
+        simulate_damage(model, np.zeros(0), 6.0, outputs=OUTPUTS)
+    with pytest.raises(ValueError, match="1-D"):
+        simulate_damage(model, np.zeros((3, 3)), 6.0, outputs=OUTPUTS)
+    with pytest.raises(ValueError, match="unknown output"):
+        simulate_damage(model, u, 6.0, outputs=("body",))
+    with pytest.raises(ValueError, match="duplicate"):
+        simulate_damage(model, u, 6.0, outputs=("suspension_travel", "suspension_travel"))
+    with pytest.raises(ValueError, match="no outputs"):
+        simulate_damage(model, u, 6.0, outputs=())
+    for beta in (-1.0, math.nan, math.inf):
+        with pytest.raises(ValueError, match="beta"):
+            simulate_damage(model, u, beta, outputs=OUTPUTS)
+
+
+@pytest.mark.parametrize("scale", [1e140, 1e200, 1e300])
+def test_huge_heights_take_the_separate_path(scale: float) -> None:
+    """Heights at which an output may overflow: the result (inf damage, or the error) is its own."""
+    model = discretize(DEFAULT_VEHICLE.quarter_car("50%"), DX / (50 / 3.6))
+    u = np.sin(np.arange(3000) * 0.2) * scale
+    try:
+        want = separate(model, u, 6.0, OUTPUTS)
+    except ValueError as exc:
+        with pytest.raises(ValueError, match=str(exc)[:30]):
+            simulate_damage(model, u, 6.0, outputs=OUTPUTS)
+    else:
+        np.testing.assert_array_equal(simulate_damage(model, u, 6.0, outputs=OUTPUTS), want)
+
+
+def test_unstable_model_overflow_is_reported_as_the_separate_path_does() -> None:
+    model = DiscreteModel(phi=np.diag([1.5, 1.4, 0.5, 0.3]), gamma=np.ones(4), c=np.eye(4),
+                          d=np.zeros(4), dt=0.01, hold="zoh")
+    u = np.sin(np.arange(5000) * 0.3)
+    with pytest.raises(ValueError, match="non-finite"):
+        separate(model, u, 6.0, ("suspension_travel",))
+    with pytest.raises(ValueError, match="non-finite"):
+        simulate_damage(model, u, 6.0, outputs=("suspension_travel",))
+    short = u[:200]  # grows to ~1e35: still finite, counted by the kernel
+    assert_same(model, short, 6.0, OUTPUTS)
+
+
+# ------------------------------------------------------------------------------------------------
+# Campaign
+# ------------------------------------------------------------------------------------------------
+
+
+def test_campaign_numbers_equal_the_separate_path() -> None:
+    region = reference_region("A")
+    s = CampaignSettings(simulations_per_situation=2, profile_length_km=0.4,
+                         criteria=("sprung_acceleration", "unsprung_acceleration",
+                                   "suspension_travel"))
+    warm_up_kernels(DEFAULT_VEHICLE, s)
+    block = simulate_customers(region, DEFAULT_VEHICLE, s, 7, range(2))
+    for c in range(2):
+        speeds = customer_speeds(region, s, 7, c)
+        np.testing.assert_array_equal(block.speed_kmh[c], speeds)
+        for j, situation in enumerate(SITUATIONS):
+            s0, theta, profile = _situation_road(region, s, 7, c, j)  # float64, as before
+            assert (block.s0[c, j], block.theta[c, j]) == (s0, theta)
+            model = discretize(DEFAULT_VEHICLE.quarter_car(situation.payload),
+                               s.spatial_step_m / (speeds[j] / 3.6), hold="foh")
+            y = simulate_discrete(model, profile.heights, outputs=s.criteria)
+            for k, criterion in enumerate(s.criteria):
+                assert block.damage[criterion][c, j] == pseudo_damage(y[:, k], s.basquin_beta)
