@@ -4,9 +4,16 @@ Alembic's env and the tests import this module; code elsewhere imports models fr
 package (``roadload_service.datasets.models`` and so on).
 """
 
+from roadload_service.api.models import IdempotencyKey
 from roadload_service.audit.models import AuditEntry
 from roadload_service.auth.models import ApiKey, KeyScope, Role, User
-from roadload_service.campaigns.models import Campaign, CampaignChunk, Comparison
+from roadload_service.campaigns.models import (
+    Campaign,
+    CampaignChunk,
+    CampaignTask,
+    CampaignTaskKind,
+    Comparison,
+)
 from roadload_service.datasets.models import (
     DatasetImmutableError,
     DatasetVersion,
@@ -27,9 +34,12 @@ __all__ = [
     "Base",
     "Campaign",
     "CampaignChunk",
+    "CampaignTask",
+    "CampaignTaskKind",
     "Comparison",
     "DatasetImmutableError",
     "DatasetVersion",
+    "IdempotencyKey",
     "Job",
     "JobKind",
     "JobStatus",

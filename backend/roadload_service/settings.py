@@ -35,6 +35,13 @@ class Settings(BaseSettings):
         Upper bounds of a campaign's size, so one request cannot occupy the workers for days.
     sqlite_busy_timeout_ms : int
         How long a SQLite connection waits for a lock before failing, ms.
+    secret_key : pydantic.SecretStr or None
+        Key signing session and bearer tokens (HS256). When unset, one is generated on first
+        start and kept in ``data_dir/secret_key`` (mode 0600), so restarts keep sessions valid.
+    access_token_minutes : int
+        Lifetime of a bearer or browser-session token, minutes.
+    cookie_secure : bool
+        Whether the session cookie carries the ``Secure`` attribute (set it behind HTTPS).
     """
 
     model_config = SettingsConfigDict(env_prefix="ROADLOAD_", extra="ignore")
@@ -48,6 +55,9 @@ class Settings(BaseSettings):
     max_virtual_customers: int = Field(default=100_000, gt=0)
     max_simulations_per_situation: int = Field(default=1_000, gt=0)
     sqlite_busy_timeout_ms: int = Field(default=30_000, ge=0)
+    secret_key: SecretStr | None = None
+    access_token_minutes: int = Field(default=12 * 60, gt=0)
+    cookie_secure: bool = False
 
     @model_validator(mode="after")
     def _fill_defaults(self) -> Settings:

@@ -7,6 +7,7 @@ rows hold their relative paths.
 from __future__ import annotations
 
 from datetime import datetime
+from enum import StrEnum
 from typing import Any
 
 from sqlalchemy import (
@@ -19,7 +20,7 @@ from sqlalchemy import (
 )
 from sqlalchemy.orm import Mapped, mapped_column
 
-from roadload_service.db import Base, utcnow
+from roadload_service.db import Base, one_of, utcnow
 
 
 class Campaign(Base):
@@ -111,3 +112,48 @@ class Comparison(Base):
     campaign_ids: Mapped[list[Any]]
     result: Mapped[dict[str, Any] | None]
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
+
+
+class CampaignTaskKind(StrEnum):
+    """What a campaign task does."""
+
+    CHUNK = "chunk"
+    AGGREGATE = "aggregate"
+
+
+class CampaignTask(Base):
+    """The delivery state of one task of a campaign: a chunk of customers, or the aggregation.
+
+    Created with the campaign (the chunk plan, plus one aggregation row with ``chunk_index``
+    0), so the reaper can tell a task that was never sent (``sent_at`` NULL), one that is alive
+    (a recent ``heartbeat_at``) and one whose worker died, and count the attempts of each.
+    A chunk's *result* is its `CampaignChunk` row, never this one.
+    """
+
+    __tablename__ = "campaign_tasks"
+    __table_args__ = (
+        UniqueConstraint("campaign_id", "kind", "chunk_index"),
+        CheckConstraint(one_of("kind", CampaignTaskKind), name="kind"),
+        CheckConstraint(
+            "chunk_index >= 0 AND first_customer >= 0 AND last_customer >= first_customer",
+            name="indices",
+        ),
+        CheckConstraint("attempts >= 0", name="attempts"),
+        CheckConstraint("progress >= 0 AND progress <= 1", name="progress_range"),
+    )
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    campaign_id: Mapped[int] = mapped_column(ForeignKey("campaigns.id", ondelete="CASCADE"))
+    kind: Mapped[str] = mapped_column(String(16))
+    chunk_index: Mapped[int]
+    # Inclusive customer range (the aggregation row spans all customers).
+    first_customer: Mapped[int]
+    last_customer: Mapped[int]
+    # Deliveries that started work (counted by the worker before it simulates).
+    attempts: Mapped[int] = mapped_column(default=0)
+    # Fraction of the task done by its current attempt, for the campaign's progress.
+    progress: Mapped[float] = mapped_column(default=0.0)
+    celery_task_id: Mapped[str | None] = mapped_column(String(64))
+    sent_at: Mapped[datetime | None]
+    started_at: Mapped[datetime | None]
+    heartbeat_at: Mapped[datetime | None]
