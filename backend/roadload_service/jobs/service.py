@@ -1,0 +1,116 @@
+"""Status transitions of jobs, safe under concurrent workers and reapers.
+
+Every transition out of an active status is a conditional ``UPDATE ... WHERE status IN
+(active)``: two workers (or a worker and a reaper) racing to finish, fail or cancel the same job
+cannot overwrite each other's terminal status; the first wins and the others change nothing.
+"""
+
+from __future__ import annotations
+
+from datetime import datetime
+
+from sqlalchemy import update
+from sqlalchemy.orm import Session
+
+from roadload_service.db import utcnow
+from roadload_service.jobs.models import Job, JobStatus
+
+ACTIVE = (JobStatus.QUEUED.value, JobStatus.RUNNING.value)
+"""Statuses a job can still leave."""
+
+TERMINAL = (JobStatus.SUCCEEDED.value, JobStatus.FAILED.value, JobStatus.CANCELLED.value)
+"""Statuses a job never leaves."""
+
+MAX_ERROR_CHARS = 2000
+"""Longest error message stored (a traceback tail would drown the readable part)."""
+
+
+class JobStateError(RuntimeError):
+    """The job is not in a status that allows the operation (an HTTP 409)."""
+
+
+def _finish(session: Session, job_id: int, status: JobStatus, **values: object) -> bool:
+    now = utcnow()
+    result = session.execute(
+        update(Job)
+        .where(Job.id == job_id, Job.status.in_(ACTIVE))
+        .values(status=status.value, finished_at=now, heartbeat_at=now, **values)
+        .execution_options(synchronize_session=False)
+    )
+    return bool(getattr(result, "rowcount", 0))
+
+
+def mark_running(session: Session, job_id: int, *, attempts: int | None = None) -> bool:
+    """Move a queued job to running (or refresh a running one); False if it has finished."""
+    now = utcnow()
+    values: dict[str, object] = {"status": JobStatus.RUNNING.value, "heartbeat_at": now}
+    if attempts is not None:
+        values["attempts"] = attempts
+    result = session.execute(
+        update(Job)
+        .where(Job.id == job_id, Job.status.in_(ACTIVE))
+        .values(**values)
+        .execution_options(synchronize_session=False)
+    )
+    session.execute(
+        update(Job)
+        .where(Job.id == job_id, Job.started_at.is_(None))
+        .values(started_at=now)
+        .execution_options(synchronize_session=False)
+    )
+    return bool(getattr(result, "rowcount", 0))
+
+
+def heartbeat(session: Session, job_id: int, *, progress: float | None = None) -> None:
+    """Record that the job is alive (and its progress, clipped to [0, 1]) while active."""
+    values: dict[str, object] = {"heartbeat_at": utcnow()}
+    if progress is not None:
+        values["progress"] = min(1.0, max(0.0, float(progress)))
+    session.execute(
+        update(Job)
+        .where(Job.id == job_id, Job.status.in_(ACTIVE))
+        .values(**values)
+        .execution_options(synchronize_session=False)
+    )
+
+
+def mark_succeeded(session: Session, job_id: int) -> bool:
+    """Finish the job as succeeded (progress 1); False if it had already finished."""
+    return _finish(session, job_id, JobStatus.SUCCEEDED, progress=1.0, error=None)
+
+
+def mark_failed(session: Session, job_id: int, error: str) -> bool:
+    """Finish the job as failed with a readable ``error``; False if it had already finished."""
+    return _finish(session, job_id, JobStatus.FAILED, error=error[:MAX_ERROR_CHARS])
+
+
+def mark_cancelled(session: Session, job_id: int) -> bool:
+    """Finish the job as cancelled; False if it had already finished."""
+    return _finish(session, job_id, JobStatus.CANCELLED)
+
+
+def request_cancel(session: Session, job: Job) -> None:
+    """Set the job's cooperative cancel flag (workers check it between situations).
+
+    A job no worker has started yet is cancelled at once, as nothing would otherwise notice.
+
+    Raises
+    ------
+    JobStateError
+        If the job has already finished.
+    """
+    if job.status in TERMINAL:
+        raise JobStateError(f"job {job.id} has already {job.status}; it cannot be cancelled")
+    session.execute(
+        update(Job)
+        .where(Job.id == job.id)
+        .values(cancel_requested=True)
+        .execution_options(synchronize_session=False)
+    )
+    if job.status == JobStatus.QUEUED.value and job.started_at is None:
+        mark_cancelled(session, job.id)
+
+
+def is_stale(moment: datetime | None, now: datetime, stale_after_s: float) -> bool:
+    """Return whether ``moment`` (a last sign of life) is missing or older than the threshold."""
+    return moment is None or (now - moment).total_seconds() > stale_after_s
