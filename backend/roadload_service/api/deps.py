@@ -1,0 +1,283 @@
+"""Request dependencies: the database session, settings, the signed-in principal, paging.
+
+Views declare what they need with the ``Annotated`` aliases (``SessionDep``, ``CurrentUser``,
+``PageDep``) and gate themselves with ``Depends(require("write"))``, so every route states its
+access level in its signature and the role table test can hold each one to it.
+"""
+
+from __future__ import annotations
+
+import secrets
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
+from datetime import UTC, datetime, timedelta
+from typing import Annotated, Any, Literal, TypeVar
+
+from fastapi import Depends, Query, Request
+from fastapi.security import APIKeyHeader, OAuth2PasswordBearer
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from roadload_service.api.errors import ProblemError
+from roadload_service.auth.models import ApiKey, User
+from roadload_service.auth.tokens import InvalidTokenError, decode_token
+from roadload_service.security import hash_api_key
+from roadload_service.settings import Settings
+
+Action = Literal["read", "write", "admin"]
+
+SESSION_COOKIE = "roadload_session"
+"""Name of the HttpOnly cookie carrying a browser-session token."""
+
+CSRF_HEADER = "X-CSRF-Token"
+"""Header a cookie-authenticated state-changing request must carry."""
+
+API_KEY_HEADER = "X-API-Key"
+
+# Levels compared by `require`: a role grants up to its level, a key's scope caps it further.
+LEVELS: dict[str, int] = {"read": 0, "write": 1, "admin": 2}
+ROLE_SCOPE: dict[str, Action] = {"viewer": "read", "engineer": "write", "admin": "admin"}
+_SCOPES: tuple[Action, ...] = ("read", "write", "admin")
+_SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
+# last_used_at is written at most this often per key: a write on every read request would
+# serialise all API traffic on SQLite's single writer lock.
+LAST_USED_RESOLUTION = timedelta(seconds=60)
+
+
+def get_app_settings(request: Request) -> Settings:
+    """Return the settings the app was created with."""
+    settings: Settings = request.app.state.settings
+    return settings
+
+
+def get_session(request: Request) -> Iterator[Session]:
+    """Yield one session per request, rolled back if the request fails.
+
+    Service code commits its own unit of work; whatever was not committed is rolled back when
+    the session closes, so a failed request leaves no partial change.
+    """
+    with request.app.state.sessionmaker() as session:
+        try:
+            yield session
+        except BaseException:
+            session.rollback()
+            raise
+
+
+SessionDep = Annotated[Session, Depends(get_session)]
+SettingsDep = Annotated[Settings, Depends(get_app_settings)]
+
+
+@dataclass
+class Principal:
+    """Who makes a request, and with what rights.
+
+    Attributes
+    ----------
+    user : User
+        The signed-in user, or the owner of the API key.
+    scope : {"read", "write", "admin"}
+        The effective rights: the user's role, capped by the key's scope for API keys.
+    via : {"token", "api_key", "cookie"}
+        How the request authenticated.
+    api_key_id : int or None
+        The key used, for API-key requests.
+    """
+
+    user: User
+    scope: Action
+    via: Literal["token", "api_key", "cookie"]
+    api_key_id: int | None = None
+
+    @property
+    def is_admin(self) -> bool:
+        """Whether the request has admin rights (an admin user, not through a lesser key)."""
+        return self.scope == "admin"
+
+
+def _unauthorized(detail: str) -> ProblemError:
+    return ProblemError(401, detail, headers={"WWW-Authenticate": "Bearer"})
+
+
+def _effective_scope(role: str, cap: str | None = None) -> Action:
+    level = LEVELS[ROLE_SCOPE.get(role, "read")]
+    if cap is not None:
+        level = min(level, LEVELS.get(cap, 0))
+    return _SCOPES[level]
+
+
+def _active_user(session: Session, user_id: int) -> User:
+    user = session.get(User, user_id)
+    if user is None or user.disabled:
+        # Checked on every request, so disabling a user ends their sessions at once.
+        raise _unauthorized("user unknown or disabled")
+    return user
+
+
+def _from_api_key(session: Session, plaintext: str) -> Principal:
+    key = session.scalar(select(ApiKey).where(ApiKey.key_hash == hash_api_key(plaintext)))
+    now = datetime.now(UTC)
+    if key is None:
+        raise _unauthorized("invalid API key")
+    if key.revoked_at is not None:
+        raise _unauthorized("API key revoked")
+    if key.expires_at is not None and key.expires_at <= now:
+        raise _unauthorized("API key expired")
+    user = _active_user(session, key.owner_id)
+    if key.last_used_at is None or now - key.last_used_at >= LAST_USED_RESOLUTION:
+        key.last_used_at = now  # committed by current_principal
+    return Principal(
+        user=user, scope=_effective_scope(user.role, key.scope), via="api_key", api_key_id=key.id
+    )
+
+
+# Declared for the OpenAPI document (the "Authorize" button of /docs); auto_error=False because
+# `current_principal` decides, with the cookie as a third way in.
+_bearer_scheme = OAuth2PasswordBearer(tokenUrl="/api/v1/auth/token", auto_error=False)
+_api_key_scheme = APIKeyHeader(name=API_KEY_HEADER, auto_error=False)
+
+
+def current_principal(
+    request: Request,
+    session: SessionDep,
+    settings: SettingsDep,
+    _bearer: Annotated[str | None, Depends(_bearer_scheme)] = None,
+    _api_key: Annotated[str | None, Depends(_api_key_scheme)] = None,
+) -> Principal:
+    """Authenticate the request by API key, bearer token or session cookie.
+
+    Raises
+    ------
+    ProblemError
+        401 when no (valid) credentials are given or the user is disabled; 403 when a
+        cookie-authenticated state-changing request lacks the right ``X-CSRF-Token``.
+    """
+    principal = _authenticate(request, session, settings)
+    # End the read transaction of the lookup now. A view may stream a large upload before it
+    # writes: holding a transaction that long would pin a pooled PostgreSQL connection, and on
+    # SQLite (WAL) a transaction whose snapshot went stale cannot start writing. Nothing is
+    # pending, so this commit writes nothing; the user object stays loaded.
+    session.commit()
+    return principal
+
+
+def _authenticate(request: Request, session: Session, settings: Settings) -> Principal:
+    api_key = request.headers.get(API_KEY_HEADER)
+    if api_key:
+        return _from_api_key(session, api_key)
+    scheme, _, credentials = request.headers.get("Authorization", "").partition(" ")
+    if scheme.lower() == "bearer" and credentials:
+        token = credentials.strip()
+        # Systems may send their API key as a bearer token too; keys are recognisable by prefix.
+        if token.startswith("rl_"):
+            return _from_api_key(session, token)
+        try:
+            claims = decode_token(settings, token)
+        except InvalidTokenError as exc:
+            raise _unauthorized(str(exc)) from exc
+        user = _active_user(session, claims.user_id)
+        return Principal(user=user, scope=_effective_scope(user.role), via="token")
+    cookie = request.cookies.get(SESSION_COOKIE)
+    if cookie:
+        try:
+            claims = decode_token(settings, cookie)
+        except InvalidTokenError as exc:
+            raise _unauthorized(f"session {exc}") from exc
+        if claims.kind != "session" or claims.csrf is None:
+            raise _unauthorized("invalid session")
+        user = _active_user(session, claims.user_id)
+        if request.method not in _SAFE_METHODS:
+            sent = request.headers.get(CSRF_HEADER, "")
+            if not secrets.compare_digest(sent.encode(), claims.csrf.encode()):
+                raise ProblemError(403, f"missing or wrong {CSRF_HEADER} header")
+        return Principal(user=user, scope=_effective_scope(user.role), via="cookie")
+    raise _unauthorized("authentication required: bearer token, X-API-Key or session cookie")
+
+
+CurrentUser = Annotated[Principal, Depends(current_principal)]
+
+
+def require(action: Action) -> Callable[..., Principal]:
+    """Return a dependency admitting principals whose rights reach ``action``.
+
+    Parameters
+    ----------
+    action : {"read", "write", "admin"}
+        ``read``: any user; ``write``: engineers and admins (through a write or admin key);
+        ``admin``: admins (through an admin key).
+
+    Returns
+    -------
+    callable
+        A FastAPI dependency returning the `Principal`; it raises a 403 problem otherwise (401
+        for anonymous requests, from `current_principal`).
+    """
+    needed = LEVELS[action]
+
+    def dependency(principal: CurrentUser) -> Principal:
+        if LEVELS[principal.scope] < needed:
+            via = "API key scope" if principal.via == "api_key" else "role"
+            raise ProblemError(
+                403, f"{action} access required; your {via} grants {principal.scope}"
+            )
+        return principal
+
+    # The role-table test reads this to learn the level a route was declared with.
+    dependency.roadload_action = action  # type: ignore[attr-defined]
+    return dependency
+
+
+Reader = Annotated[Principal, Depends(require("read"))]
+Writer = Annotated[Principal, Depends(require("write"))]
+Admin = Annotated[Principal, Depends(require("admin"))]
+
+
+@dataclass(frozen=True)
+class Page:
+    """A page of a list: at most `limit` items from position `offset`."""
+
+    limit: int
+    offset: int
+
+
+def page_params(
+    settings: SettingsDep,
+    limit: Annotated[int, Query(ge=1, description="Items per page.")] = 50,
+    offset: Annotated[int, Query(ge=0, description="Items to skip.")] = 0,
+) -> Page:
+    """Return the page asked for; a limit above ``settings.pagination_max_limit`` is a 422."""
+    if limit > settings.pagination_max_limit:
+        raise ProblemError(
+            422,
+            f"query.limit: must be at most {settings.pagination_max_limit}",
+            title="Validation failed",
+            errors=[
+                {
+                    "loc": "query.limit",
+                    "msg": f"must be at most {settings.pagination_max_limit}",
+                    "type": "less_than_equal",
+                }
+            ],
+        )
+    return Page(limit=limit, offset=offset)
+
+
+PageDep = Annotated[Page, Depends(page_params)]
+
+T = TypeVar("T")
+
+
+def paginated(items: Sequence[T], total: int, page: Page) -> dict[str, Any]:
+    """Return the list body ``{"items", "total", "limit", "offset"}``."""
+    return {"items": list(items), "total": total, "limit": page.limit, "offset": page.offset}
+
+
+def owned_or_admin(principal: Principal, owner_id: int | None) -> None:
+    """Refuse (403) unless ``principal`` owns the object or has admin rights.
+
+    ``owner_id`` None marks a shared object (the seeded vehicle), which only admins change.
+    """
+    if principal.is_admin:
+        return
+    if owner_id is None or owner_id != principal.user.id:
+        raise ProblemError(403, "only the owner or an admin may change this object")

@@ -1,0 +1,166 @@
+"""Errors as RFC 9457 ``application/problem+json`` bodies.
+
+Every 4xx/5xx the service sends goes through these handlers, so clients parse one shape:
+``{"type", "title", "status", "detail", ...extra}``. Bodies never carry tracebacks: an unexpected
+exception is logged here and answered with a generic 500.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from http import HTTPStatus
+from typing import Any
+
+from fastapi import FastAPI, Request
+from fastapi.encoders import jsonable_encoder
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from sqlalchemy.exc import OperationalError
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+PROBLEM_JSON = "application/problem+json"
+"""Media type of every error body."""
+
+logger = logging.getLogger("roadload_service.api")
+
+
+class ProblemError(Exception):
+    """An error the API reports as a problem+json response.
+
+    Parameters
+    ----------
+    status : int
+        HTTP status code (4xx or 5xx).
+    detail : str
+        Human-readable explanation specific to this occurrence.
+    title : str, optional
+        Short summary of the problem type; defaults to the status phrase.
+    headers : dict of str to str, optional
+        Extra response headers (e.g. ``WWW-Authenticate``).
+    **extra
+        Further members of the body (e.g. ``errors=[...]``); ``type`` overrides
+        ``"about:blank"``.
+    """
+
+    def __init__(
+        self,
+        status: int,
+        detail: str,
+        *,
+        title: str | None = None,
+        headers: dict[str, str] | None = None,
+        **extra: Any,
+    ) -> None:
+        super().__init__(detail)
+        self.status = status
+        self.detail = detail
+        self.title = title or _phrase(status)
+        self.headers = headers or {}
+        self.extra = extra
+
+
+def _phrase(status: int) -> str:
+    try:
+        return HTTPStatus(status).phrase
+    except ValueError:
+        return "Error"
+
+
+def problem_response(
+    status: int,
+    detail: str,
+    *,
+    title: str | None = None,
+    headers: dict[str, str] | None = None,
+    **extra: Any,
+) -> JSONResponse:
+    """Return a problem+json response.
+
+    Parameters
+    ----------
+    status, detail, title, headers, **extra
+        As for `ProblemError`.
+
+    Returns
+    -------
+    fastapi.responses.JSONResponse
+        With media type ``application/problem+json``.
+    """
+    body: dict[str, Any] = {
+        "type": extra.pop("type", "about:blank"),
+        "title": title or _phrase(status),
+        "status": status,
+        "detail": detail,
+    }
+    body.update(extra)
+    return JSONResponse(
+        jsonable_encoder(body), status_code=status, headers=headers, media_type=PROBLEM_JSON
+    )
+
+
+def validation_errors(errors: Sequence[Any]) -> list[dict[str, Any]]:
+    """Return Pydantic/FastAPI errors as ``[{"loc": "body.name", "msg": ..., "type": ...}]``.
+
+    Only the location, message and type are kept: Pydantic's ``input`` and ``ctx`` may echo
+    submitted secrets (a password) back to the client.
+    """
+    out = []
+    for err in errors:
+        loc = ".".join(str(part) for part in err.get("loc", ()))
+        out.append({"loc": loc, "msg": str(err.get("msg", "")), "type": str(err.get("type", ""))})
+    return out
+
+
+def validation_problem(errors: list[dict[str, Any]]) -> JSONResponse:
+    """Return the 422 problem listing ``errors`` (as produced by `validation_errors`)."""
+    detail = "; ".join(f"{e['loc']}: {e['msg']}" if e["loc"] else e["msg"] for e in errors)
+    return problem_response(
+        422, detail or "invalid request", title="Validation failed", errors=errors
+    )
+
+
+async def _problem_error(request: Request, exc: Exception) -> JSONResponse:
+    assert isinstance(exc, ProblemError)
+    return problem_response(
+        exc.status, exc.detail, title=exc.title, headers=exc.headers, **exc.extra
+    )
+
+
+async def _http_error(request: Request, exc: Exception) -> JSONResponse:
+    assert isinstance(exc, StarletteHTTPException)
+    cause = exc.__cause__
+    if isinstance(cause, ProblemError):
+        # FastAPI turns any error while reading a body into "400: error parsing the body"; a
+        # problem raised by our body cap (BodyLimitMiddleware) keeps its own status and text.
+        return await _problem_error(request, cause)
+    detail = exc.detail if isinstance(exc.detail, str) else _phrase(exc.status_code)
+    if exc.status_code == 404 and detail == "Not Found":
+        detail = f"no route {request.url.path}"
+    return problem_response(exc.status_code, detail, headers=dict(exc.headers or {}))
+
+
+async def _request_validation_error(request: Request, exc: Exception) -> JSONResponse:
+    assert isinstance(exc, RequestValidationError)
+    return validation_problem(validation_errors(exc.errors()))
+
+
+async def _database_unavailable(request: Request, exc: Exception) -> JSONResponse:
+    # A lost connection or an exhausted SQLite busy timeout is the server's state, not a bug:
+    # 503 tells clients to retry. The driver's message may name hosts, so it is only logged.
+    logger.warning("database error on %s %s: %s", request.method, request.url.path, exc)
+    return problem_response(503, "the database is unavailable; retry later")
+
+
+async def _unexpected_error(request: Request, exc: Exception) -> JSONResponse:
+    logger.exception("unhandled error on %s %s", request.method, request.url.path)
+    return problem_response(500, "internal server error")
+
+
+def install_problem_handlers(app: FastAPI) -> None:
+    """Register the handlers rendering every error of ``app`` as problem+json."""
+    app.add_exception_handler(ProblemError, _problem_error)
+    app.add_exception_handler(StarletteHTTPException, _http_error)
+    app.add_exception_handler(RequestValidationError, _request_validation_error)
+    app.add_exception_handler(OperationalError, _database_unavailable)
+    app.add_exception_handler(Exception, _unexpected_error)

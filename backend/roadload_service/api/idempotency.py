@@ -1,0 +1,283 @@
+"""``Idempotency-Key`` on POSTs: a retried request gets the first response, not a second action.
+
+A client that does not know whether its POST arrived (timeout, dropped connection) sends it
+again with the same key. Same key, same user, same route and same body: the stored status,
+body and ``Location`` are replayed. Same key with a different body: 422. Same key while the
+first request is still running: 409. Keys are kept for `KEY_TTL`.
+
+Views opt in with ``idem: IdempotencyDep`` and return ``idem.respond(status, body, location)``.
+The key row is written in its own transaction before the view runs (so concurrent retries see
+it) and removed if the view fails, so a request that got an error can be retried as is.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import AsyncIterator, Iterator
+from datetime import UTC, datetime, timedelta
+from typing import Annotated, Any
+
+from fastapi import Depends, FastAPI, Request
+from fastapi.encoders import jsonable_encoder
+from fastapi.responses import JSONResponse, Response
+from sqlalchemy import delete, select
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session, sessionmaker
+from starlette.concurrency import run_in_threadpool
+
+from roadload_service.api.deps import CurrentUser, Principal, SessionDep
+from roadload_service.api.errors import ProblemError
+from roadload_service.api.models import IdempotencyKey
+
+HEADER = "Idempotency-Key"
+KEY_TTL = timedelta(hours=24)
+"""How long a stored response is replayed; an older key counts as new."""
+MAX_KEY_LENGTH = 255
+
+
+class _Replay(Exception):
+    """Raised by the dependency to answer with a stored response without running the view."""
+
+    def __init__(self, response: Response) -> None:
+        super().__init__("idempotent replay")
+        self.response = response
+
+
+class Idempotency:
+    """The idempotency state of one request (inactive when no key was sent).
+
+    Attributes
+    ----------
+    key : str or None
+        The client's ``Idempotency-Key``.
+    """
+
+    def __init__(
+        self,
+        factory: sessionmaker[Session] | None,
+        user_id: int,
+        route: str,
+        key: str | None,
+        request_session: Session | None = None,
+    ) -> None:
+        self.key = key
+        self._request_session = request_session
+        self._factory = factory
+        self._user_id = user_id
+        self._route = route
+        self._row_id: int | None = None
+
+    def begin(self, fingerprint: str) -> Response | None:
+        """Claim the key for this request, or return the stored response of an earlier one.
+
+        Parameters
+        ----------
+        fingerprint : str
+            Digest of what the request sent (body, query), compared with the stored one.
+
+        Returns
+        -------
+        fastapi.responses.Response or None
+            The replayed response; None when this request is the first (or no key was sent).
+
+        Raises
+        ------
+        ProblemError
+            422 when the key was used with a different request, 409 while the first request
+            with this key is still running.
+        """
+        if self.key is None or self._factory is None:
+            return None
+        for _ in range(2):
+            with self._factory() as session:
+                row = session.scalar(
+                    select(IdempotencyKey).where(
+                        IdempotencyKey.user_id == self._user_id,
+                        IdempotencyKey.route == self._route,
+                        IdempotencyKey.key == self.key,
+                    )
+                )
+                if row is not None and row.created_at < datetime.now(UTC) - KEY_TTL:
+                    session.delete(row)
+                    session.commit()
+                    row = None
+                if row is not None:
+                    return self._replay(row, fingerprint)
+                row = IdempotencyKey(
+                    user_id=self._user_id,
+                    key=self.key,
+                    route=self._route,
+                    fingerprint=fingerprint,
+                )
+                session.add(row)
+                try:
+                    session.commit()
+                except IntegrityError:
+                    # A concurrent request with this key claimed it between our read and
+                    # write: look again, which replays or reports it in progress.
+                    session.rollback()
+                    continue
+                self._row_id = row.id
+                self._end_request_snapshot()
+                return None
+        raise ProblemError(409, f"a request with this {HEADER} is in progress; retry later")
+
+    def _end_request_snapshot(self) -> None:
+        # The request's session has read the principal inside a transaction. On SQLite (WAL)
+        # that snapshot predates our claim's commit, and a transaction whose snapshot is stale
+        # cannot start writing ("database is locked"); ending it lets the view's work begin a
+        # fresh one. Nothing is pending in it at this point, so this commit writes nothing.
+        if self._request_session is not None:
+            self._request_session.commit()
+
+    def _replay(self, row: IdempotencyKey, fingerprint: str) -> Response:
+        if row.fingerprint != fingerprint:
+            raise ProblemError(
+                422,
+                f"{HEADER} {self.key!r} was already used with a different request",
+                title="Idempotency key reused",
+            )
+        if row.status_code is None:
+            raise ProblemError(409, f"a request with this {HEADER} is in progress; retry later")
+        headers = {"Idempotent-Replayed": "true"}
+        if row.location:
+            headers["Location"] = row.location
+        return Response(
+            content=row.response_body or "",
+            status_code=row.status_code,
+            headers=headers,
+            media_type="application/json",
+        )
+
+    def respond(self, status_code: int, content: Any, location: str | None = None) -> JSONResponse:
+        """Return the view's JSON response, stored first for replay when a key was sent.
+
+        Parameters
+        ----------
+        status_code : int
+            E.g. 201.
+        content : Any
+            A Pydantic model or JSON-compatible value.
+        location : str, optional
+            Sent as the ``Location`` header (and replayed with it).
+
+        Returns
+        -------
+        fastapi.responses.JSONResponse
+        """
+        body = jsonable_encoder(content)
+        headers = {"Location": location} if location else None
+        response = JSONResponse(body, status_code=status_code, headers=headers)
+        if self._row_id is not None and self._factory is not None:
+            with self._factory() as session:
+                row = session.get(IdempotencyKey, self._row_id)
+                if row is not None:
+                    row.status_code = status_code
+                    row.response_body = bytes(response.body).decode("utf-8")
+                    row.location = location
+                    session.commit()
+            self._row_id = None
+        return response
+
+    def release(self) -> None:
+        """Forget the claim of a request that failed, so the client may retry with the key."""
+        if self._row_id is None or self._factory is None:
+            return
+        with self._factory() as session:
+            session.execute(delete(IdempotencyKey).where(IdempotencyKey.id == self._row_id))
+            session.commit()
+        self._row_id = None
+
+
+def _key_of(request: Request) -> str | None:
+    key = request.headers.get(HEADER)
+    if key is None:
+        return None
+    key = key.strip()
+    if not key or len(key) > MAX_KEY_LENGTH:
+        raise ProblemError(422, f"{HEADER} must be 1 to {MAX_KEY_LENGTH} characters")
+    return key
+
+
+def _new(request: Request, principal: Principal, session: Session) -> Idempotency:
+    key = _key_of(request)
+    factory = request.app.state.sessionmaker if key is not None else None
+    route = f"{request.method} {request.url.path}"
+    return Idempotency(factory, principal.user.id, route, key, session)
+
+
+def _fingerprint(request: Request, body: bytes) -> str:
+    digest = hashlib.sha256(request.url.query.encode())
+    digest.update(b"\0")
+    digest.update(body)
+    return digest.hexdigest()
+
+
+async def idempotency(
+    request: Request, principal: CurrentUser, session: SessionDep
+) -> AsyncIterator[Idempotency]:
+    """Dependency for POSTs with a buffered body (JSON, forms): replays a repeated request.
+
+    Yields
+    ------
+    Idempotency
+        Whose `Idempotency.respond` the view returns.
+    """
+    idem = _new(request, principal, session)
+    if idem.key is not None:
+        # FastAPI has already read (and cached) the body to parse it, so this costs nothing.
+        fingerprint = _fingerprint(request, await request.body())
+        replay = await run_in_threadpool(idem.begin, fingerprint)
+        if replay is not None:
+            raise _Replay(replay)
+    try:
+        yield idem
+    except BaseException:
+        idem.release()
+        raise
+    # A view that returned without `respond` (should not happen) must not block retries.
+    idem.release()
+
+
+def deferred_idempotency(
+    request: Request, principal: CurrentUser, session: SessionDep
+) -> Iterator[Idempotency]:
+    """Dependency for streamed bodies: the view calls `Idempotency.begin` with its own digest.
+
+    Yields
+    ------
+    Idempotency
+        The view computes the fingerprint while streaming (e.g. the upload's SHA-256), then
+        returns ``idem.begin(fp)`` if not None, else ``idem.respond(...)``.
+    """
+    idem = _new(request, principal, session)
+    try:
+        yield idem
+    except BaseException:
+        idem.release()
+        raise
+    idem.release()
+
+
+def fingerprint_of(*parts: str | bytes) -> str:
+    """Return a digest of ``parts`` for `Idempotency.begin` (length-prefixed, unambiguous)."""
+    digest = hashlib.sha256()
+    for part in parts:
+        data = part.encode("utf-8") if isinstance(part, str) else part
+        digest.update(len(data).to_bytes(8, "big"))
+        digest.update(data)
+    return digest.hexdigest()
+
+
+IdempotencyDep = Annotated[Idempotency, Depends(idempotency)]
+DeferredIdempotencyDep = Annotated[Idempotency, Depends(deferred_idempotency)]
+
+
+async def _replay_handler(request: Request, exc: Exception) -> Response:
+    assert isinstance(exc, _Replay)
+    return exc.response
+
+
+def install_idempotency(app: FastAPI) -> None:
+    """Register the handler that sends replayed responses."""
+    app.add_exception_handler(_Replay, _replay_handler)

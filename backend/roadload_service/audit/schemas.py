@@ -1,0 +1,31 @@
+"""Response bodies of the audit log."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict
+
+
+class AuditEntryOut(BaseModel):
+    """One audit entry."""
+
+    model_config = ConfigDict(from_attributes=True)
+
+    id: int
+    actor_id: int | None
+    action: str
+    object_type: str
+    object_id: int | None
+    detail: dict[str, Any]
+    at: datetime
+
+
+class AuditList(BaseModel):
+    """A page of audit entries, newest first."""
+
+    items: list[AuditEntryOut]
+    total: int
+    limit: int
+    offset: int

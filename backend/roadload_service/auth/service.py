@@ -1,0 +1,226 @@
+"""Users and API keys: sign-in, creation, role changes, key issue and revocation.
+
+Functions commit their unit of work (with its audit entry) and raise the domain errors below,
+which views map to HTTP statuses.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from functools import cache
+
+from sqlalchemy import func, select
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session
+
+from roadload_service.audit.service import record
+from roadload_service.auth.models import ApiKey, KeyScope, Role, User
+from roadload_service.security import (
+    generate_api_key,
+    hash_password,
+    password_needs_rehash,
+    verify_password,
+)
+
+
+@cache
+def _dummy_hash() -> str:
+    # Verified against when the username is unknown, so a sign-in takes as long for a missing
+    # user as for a wrong password and response times do not reveal which usernames exist.
+    # Made on first use: hashing is deliberately slow and importing this module should not be.
+    return hash_password("roadload-dummy-password")
+
+
+class NotFoundError(LookupError):
+    """The user or key does not exist."""
+
+
+class ConflictError(RuntimeError):
+    """The change collides with existing data (e.g. a taken username)."""
+
+
+class ForbiddenError(PermissionError):
+    """The change is not allowed for this user (e.g. an admin-scope key for an engineer)."""
+
+
+def authenticate(session: Session, username: str, password: str) -> User | None:
+    """Return the enabled user with these credentials, or None.
+
+    A hash made with weaker parameters than today's is upgraded on successful sign-in.
+    """
+    user = session.scalar(select(User).where(User.username == username))
+    if user is None:
+        verify_password(_dummy_hash(), password)
+        return None
+    if not verify_password(user.password_hash, password) or user.disabled:
+        return None
+    if password_needs_rehash(user.password_hash):
+        user.password_hash = hash_password(password)
+        session.commit()
+    return user
+
+
+def list_users(session: Session, *, limit: int, offset: int) -> tuple[list[User], int]:
+    """Return a page of users ordered by id, and their total number."""
+    total = session.scalar(select(func.count()).select_from(User)) or 0
+    rows = session.scalars(select(User).order_by(User.id).limit(limit).offset(offset)).all()
+    return list(rows), total
+
+
+def get_user(session: Session, user_id: int) -> User:
+    """Return user ``user_id``; raise `NotFoundError` if missing."""
+    user = session.get(User, user_id)
+    if user is None:
+        raise NotFoundError(f"no user {user_id}")
+    return user
+
+
+def create_user(
+    session: Session, *, username: str, password: str, role: Role, actor_id: int | None
+) -> User:
+    """Create a user and commit.
+
+    Raises
+    ------
+    ConflictError
+        If the username is taken.
+    """
+    user = User(username=username, password_hash=hash_password(password), role=role.value)
+    try:
+        with session.begin_nested():
+            session.add(user)
+    except IntegrityError as exc:
+        raise ConflictError(f"username {username!r} is taken") from exc
+    record(session, actor_id, "user.create", "user", user.id, username=username, role=role.value)
+    session.commit()
+    return user
+
+
+def update_user(
+    session: Session,
+    user_id: int,
+    *,
+    actor_id: int,
+    role: Role | None = None,
+    disabled: bool | None = None,
+    password: str | None = None,
+) -> User:
+    """Change a user's role, disabled flag or password, and commit.
+
+    Raises
+    ------
+    NotFoundError
+        If the user does not exist.
+    ForbiddenError
+        If an admin would demote or disable themselves (locking everyone out is one request
+        away otherwise).
+    """
+    user = get_user(session, user_id)
+    changes: dict[str, object] = {}
+    if user.id == actor_id and ((role is not None and role != Role.ADMIN) or disabled is True):
+        raise ForbiddenError("admins cannot demote or disable themselves")
+    if role is not None and role.value != user.role:
+        changes["role"] = [user.role, role.value]
+        user.role = role.value
+    if disabled is not None and disabled != user.disabled:
+        changes["disabled"] = [user.disabled, disabled]
+        user.disabled = disabled
+    if password is not None:
+        user.password_hash = hash_password(password)
+        changes["password"] = "changed"
+    if changes:
+        record(session, actor_id, "user.update", "user", user.id, changes=changes)
+    session.commit()
+    return user
+
+
+@dataclass(frozen=True)
+class IssuedKey:
+    """A newly created key and its plaintext, which is returned to the client exactly once."""
+
+    key: ApiKey
+    plaintext: str
+
+
+_SCOPE_LEVEL = {KeyScope.READ: 0, KeyScope.WRITE: 1, KeyScope.ADMIN: 2}
+_ROLE_LEVEL = {Role.VIEWER.value: 0, Role.ENGINEER.value: 1, Role.ADMIN.value: 2}
+
+
+def create_api_key(
+    session: Session,
+    owner: User,
+    *,
+    name: str,
+    scope: KeyScope,
+    expires_at: datetime | None,
+    actor_id: int,
+) -> IssuedKey:
+    """Issue an API key for ``owner`` and commit.
+
+    Raises
+    ------
+    ForbiddenError
+        If ``scope`` exceeds the owner's role (only admins hold admin keys).
+    ValueError
+        If ``expires_at`` is naive or in the past.
+    """
+    if _SCOPE_LEVEL[scope] > _ROLE_LEVEL.get(owner.role, 0):
+        raise ForbiddenError(f"a {owner.role} cannot hold a {scope.value}-scope key")
+    if expires_at is not None:
+        if expires_at.tzinfo is None:
+            raise ValueError("expires_at must include a time zone")
+        if expires_at <= datetime.now(UTC):
+            raise ValueError("expires_at must be in the future")
+    new = generate_api_key()
+    key = ApiKey(
+        owner_id=owner.id,
+        name=name,
+        key_hash=new.key_hash,
+        prefix=new.prefix,
+        scope=scope.value,
+        expires_at=expires_at,
+    )
+    session.add(key)
+    session.flush()
+    record(
+        session,
+        actor_id,
+        "api_key.create",
+        "api_key",
+        key.id,
+        owner_id=owner.id,
+        name=name,
+        scope=scope.value,
+    )
+    session.commit()
+    return IssuedKey(key=key, plaintext=new.plaintext)
+
+
+def list_api_keys(
+    session: Session, *, owner_id: int | None, limit: int, offset: int
+) -> tuple[list[ApiKey], int]:
+    """Return a page of keys (of one owner, or everyone's when ``owner_id`` is None)."""
+    query = select(ApiKey)
+    if owner_id is not None:
+        query = query.where(ApiKey.owner_id == owner_id)
+    total = session.scalar(select(func.count()).select_from(query.subquery())) or 0
+    rows = session.scalars(query.order_by(ApiKey.id).limit(limit).offset(offset)).all()
+    return list(rows), total
+
+
+def get_api_key(session: Session, key_id: int) -> ApiKey:
+    """Return key ``key_id``; raise `NotFoundError` if missing."""
+    key = session.get(ApiKey, key_id)
+    if key is None:
+        raise NotFoundError(f"no API key {key_id}")
+    return key
+
+
+def revoke_api_key(session: Session, key: ApiKey, *, actor_id: int) -> ApiKey:
+    """Mark ``key`` revoked (idempotent: an already revoked key keeps its time) and commit."""
+    if key.revoked_at is None:
+        key.revoked_at = datetime.now(UTC)
+        record(session, actor_id, "api_key.revoke", "api_key", key.id, owner_id=key.owner_id)
+        session.commit()
+    return key

@@ -1,0 +1,155 @@
+"""CSV forms of a dataset version's tables and of its survey rows.
+
+Tables CSV (``text/csv``), one row per road type, in ``ROAD_TYPES`` order::
+
+    road_type,S0_mean,S0_std,theta_mean,theta_std,speed_mean,speed_std,usage_0%,usage_50%,usage_100%,surveyed_customers
+    city,0.00011438,4.498e-05,1.28,0.46,25.31,4.76,20.6,21.2,9.8,2000
+    ...
+
+Units as reference_campaign.json: S0 in m³, θ dimensionless, speed km/h, usage in percent of
+mileage per payload; ``surveyed_customers`` repeats the region's survey size on every row (it
+must be the same on all rows).
+
+Survey CSV: a header of the 15 situations ``city:0%,city:50%,...,off_road:100%`` (SITUATIONS
+order), then one row per respondent, shares in percent summing to 100.
+
+Numbers are written with ``repr``, the shortest text that reads back to the same float64, so
+export then import is exact.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from collections.abc import Mapping
+from typing import Any
+
+from roadload import PAYLOADS, ROAD_TYPES, SITUATIONS
+
+STAT_KEYS = ("S0_mean", "S0_std", "theta_mean", "theta_std", "speed_mean", "speed_std")
+USAGE_COLUMNS = tuple(f"usage_{p}" for p in PAYLOADS)
+TABLE_COLUMNS = ("road_type", *STAT_KEYS, *USAGE_COLUMNS, "surveyed_customers")
+SURVEY_COLUMNS = tuple(f"{s.road_type}:{s.payload}" for s in SITUATIONS)
+
+
+class CsvFormatError(ValueError):
+    """A CSV body that does not have the documented layout (message names row and column)."""
+
+
+def _number(text: str, where: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise CsvFormatError(f"{where}: {text!r} is not a number") from None
+    if not math.isfinite(value):
+        raise CsvFormatError(f"{where}: {text!r} is not finite")
+    return value
+
+
+def _reader(text: str) -> tuple[list[str], list[list[str]]]:
+    rows = [row for row in csv.reader(io.StringIO(text)) if any(cell.strip() for cell in row)]
+    if not rows:
+        raise CsvFormatError("empty CSV")
+    header = [cell.strip() for cell in rows[0]]
+    return header, rows[1:]
+
+
+def tables_to_csv(document: Mapping[str, Any]) -> str:
+    """Return a version's tables (reference_campaign layout) as the tables CSV."""
+    out = io.StringIO()
+    writer = csv.writer(out, lineterminator="\n")
+    writer.writerow(TABLE_COLUMNS)
+    for road in ROAD_TYPES:
+        stats = document["road_types"][road]
+        usage = document["usage_percent"][road]
+        writer.writerow(
+            [
+                road,
+                *(repr(float(stats[k])) for k in STAT_KEYS),
+                *(repr(float(usage[p])) for p in PAYLOADS),
+                int(document["surveyed_customers"]),
+            ]
+        )
+    return out.getvalue()
+
+
+def tables_from_csv(text: str) -> dict[str, Any]:
+    """Parse the tables CSV into the reference_campaign layout (without survey rows).
+
+    Raises
+    ------
+    CsvFormatError
+        On a wrong header, a missing or repeated road type, a non-number, or differing
+        ``surveyed_customers``. Value checks (usage sums) are the dataset's, done later.
+    """
+    header, rows = _reader(text)
+    if tuple(header) != TABLE_COLUMNS:
+        raise CsvFormatError(f"header must be {','.join(TABLE_COLUMNS)}")
+    road_types: dict[str, dict[str, float]] = {}
+    usage: dict[str, dict[str, float]] = {}
+    surveyed: set[int] = set()
+    for line, row in enumerate(rows, start=2):
+        if len(row) != len(TABLE_COLUMNS):
+            raise CsvFormatError(f"row {line}: {len(row)} columns, expected {len(TABLE_COLUMNS)}")
+        road = row[0].strip()
+        if road not in ROAD_TYPES:
+            raise CsvFormatError(f"row {line}: unknown road type {road!r}")
+        if road in road_types:
+            raise CsvFormatError(f"row {line}: road type {road!r} repeated")
+        values = [
+            _number(cell, f"row {line}, {name}")
+            for cell, name in zip(row[1:-1], TABLE_COLUMNS[1:-1], strict=True)
+        ]
+        road_types[road] = dict(zip(STAT_KEYS, values[: len(STAT_KEYS)], strict=True))
+        usage[road] = dict(zip(PAYLOADS, values[len(STAT_KEYS) :], strict=True))
+        count = _number(row[-1], f"row {line}, surveyed_customers")
+        if count != int(count):
+            raise CsvFormatError(f"row {line}, surveyed_customers: must be an integer")
+        surveyed.add(int(count))
+    missing = [r for r in ROAD_TYPES if r not in road_types]
+    if missing:
+        raise CsvFormatError(f"road types missing: {', '.join(missing)}")
+    if len(surveyed) != 1:
+        raise CsvFormatError("surveyed_customers must be the same on every row")
+    return {
+        "surveyed_customers": surveyed.pop(),
+        "road_types": road_types,
+        "usage_percent": usage,
+    }
+
+
+def survey_to_csv(rows: Any) -> str:
+    """Return survey rows (respondents × 15, percent) as the survey CSV."""
+    out = io.StringIO()
+    writer = csv.writer(out, lineterminator="\n")
+    writer.writerow(SURVEY_COLUMNS)
+    for row in rows:
+        writer.writerow([repr(float(v)) for v in row])
+    return out.getvalue()
+
+
+def survey_from_csv(text: str) -> list[list[float]]:
+    """Parse the survey CSV into rows of 15 percentages.
+
+    Raises
+    ------
+    CsvFormatError
+        On a wrong header, a row of the wrong length, a non-number or no rows at all.
+    """
+    header, rows = _reader(text)
+    if tuple(header) != SURVEY_COLUMNS:
+        raise CsvFormatError(f"header must be the 15 situations {','.join(SURVEY_COLUMNS)}")
+    out = []
+    for line, row in enumerate(rows, start=2):
+        if len(row) != len(SURVEY_COLUMNS):
+            raise CsvFormatError(f"row {line}: {len(row)} columns, expected {len(SURVEY_COLUMNS)}")
+        out.append(
+            [
+                _number(cell, f"row {line}, {name}")
+                for cell, name in zip(row, SURVEY_COLUMNS, strict=True)
+            ]
+        )
+    if not out:
+        raise CsvFormatError("no respondent rows")
+    return out

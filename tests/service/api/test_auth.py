@@ -1,0 +1,233 @@
+from __future__ import annotations
+
+from datetime import UTC, datetime, timedelta
+
+import jwt
+from sqlalchemy import Engine
+from sqlalchemy.orm import Session
+
+from roadload_service.api.deps import SESSION_COOKIE
+from roadload_service.auth.models import ApiKey, Role, User
+from roadload_service.auth.tokens import create_token, signing_key
+from roadload_service.settings import Settings
+
+from .conftest import PASSWORD, Actor, StrictClient, assert_problem, make_actor
+
+
+def test_health_is_public(client: StrictClient) -> None:
+    assert client.get("/healthz").json() == {"status": "ok"}
+    ready = client.get("/readyz")
+    assert ready.status_code == 200, ready.text
+    assert ready.json()["checks"] == {"database": "ok", "broker": "ok"}
+
+
+def test_anonymous_gets_401_problem(client: StrictClient) -> None:
+    response = client.get("/api/v1/auth/me")
+    assert_problem(response, 401, "authentication required")
+    assert response.headers["www-authenticate"] == "Bearer"
+
+
+def test_unknown_route_is_a_404_problem(client: StrictClient) -> None:
+    assert_problem(client.get("/api/v1/nope"), 404)
+
+
+def test_password_token_flow(client: StrictClient, engineer: Actor) -> None:
+    response = client.post(
+        "/api/v1/auth/token", data={"username": engineer.user.username, "password": PASSWORD}
+    )
+    assert response.status_code == 200, response.text
+    body = response.json()
+    assert body["token_type"] == "bearer"
+    me = client.get("/api/v1/auth/me", headers={"Authorization": f"Bearer {body['access_token']}"})
+    assert me.json()["id"] == engineer.id
+    assert me.json()["scope"] == "write" and me.json()["via"] == "token"
+    assert "password_hash" not in me.text
+
+
+def test_wrong_password_is_401(client: StrictClient, engineer: Actor) -> None:
+    response = client.post(
+        "/api/v1/auth/token", data={"username": engineer.user.username, "password": "wrong"}
+    )
+    assert_problem(response, 401, "incorrect")
+    response = client.post("/api/v1/auth/token", data={"username": "ghost", "password": "x"})
+    assert_problem(response, 401, "incorrect")
+
+
+def test_token_form_validation_is_422(client: StrictClient) -> None:
+    body = assert_problem(client.post("/api/v1/auth/token", data={"username": "x"}), 422)
+    assert any(e["loc"] == "body.password" for e in body["errors"])
+
+
+def test_expired_token_is_401(client: StrictClient, settings: Settings, viewer: Actor) -> None:
+    token = create_token(settings, viewer.id, lifetime=timedelta(seconds=-5))
+    response = client.get("/api/v1/auth/me", headers={"Authorization": f"Bearer {token}"})
+    assert_problem(response, 401, "expired")
+
+
+def test_token_signed_otherwise_or_with_none_alg_is_401(
+    client: StrictClient, settings: Settings, viewer: Actor
+) -> None:
+    exp = int((datetime.now(UTC) + timedelta(hours=1)).timestamp())
+    claims = {"sub": str(viewer.id), "exp": exp, "kind": "access"}
+    forged = jwt.encode(claims, "not-the-key", algorithm="HS256")
+    unsigned = jwt.encode(claims, None, algorithm="none")
+    hs512 = jwt.encode(claims, signing_key(settings), algorithm="HS512")
+    for token in (forged, unsigned, hs512, "garbage"):
+        response = client.get("/api/v1/auth/me", headers={"Authorization": f"Bearer {token}"})
+        assert_problem(response, 401, "invalid token")
+
+
+def test_disabled_user_is_401(client: StrictClient, engine: Engine, settings: Settings) -> None:
+    actor = make_actor(engine, settings, Role.ENGINEER, disabled=True)
+    assert_problem(client.get("/api/v1/auth/me", headers=actor.headers), 401, "disabled")
+    response = client.post(
+        "/api/v1/auth/token", data={"username": actor.user.username, "password": PASSWORD}
+    )
+    assert_problem(response, 401)
+
+
+def test_signing_key_is_persisted(settings: Settings) -> None:
+    path = settings.data_dir / "secret_key"
+    assert signing_key(settings) == signing_key(settings) == path.read_text().strip()
+    assert path.stat().st_mode & 0o777 == 0o600
+
+
+def test_cookie_session_and_csrf(client: StrictClient, engineer: Actor) -> None:
+    response = client.post(
+        "/api/v1/auth/session",
+        json={"username": engineer.user.username, "password": PASSWORD},
+    )
+    assert response.status_code == 200, response.text
+    csrf = response.json()["csrf_token"]
+    cookie = response.headers["set-cookie"]
+    assert f"{SESSION_COOKIE}=" in cookie
+    assert "HttpOnly" in cookie and "SameSite=strict" in cookie.replace("Strict", "strict")
+    # The cookie authenticates reads on its own.
+    me = client.get("/api/v1/auth/me")
+    assert me.json()["via"] == "cookie" and me.json()["id"] == engineer.id
+    # State-changing requests need the CSRF header, and the right one.
+    body = {"name": "k", "scope": "read"}
+    assert_problem(client.post("/api/v1/api-keys", json=body), 403, "X-CSRF-Token")
+    wrong = client.post("/api/v1/api-keys", json=body, headers={"X-CSRF-Token": "nope"})
+    assert_problem(wrong, 403, "X-CSRF-Token")
+    ok = client.post("/api/v1/api-keys", json=body, headers={"X-CSRF-Token": csrf})
+    assert ok.status_code == 201, ok.text
+    # Logging out clears the cookie.
+    out = client.post("/api/v1/auth/logout", headers={"X-CSRF-Token": csrf})
+    assert out.status_code == 204
+    assert_problem(client.get("/api/v1/auth/me"), 401)
+
+
+def test_session_sign_in_by_form_and_bad_credentials(client: StrictClient, viewer: Actor) -> None:
+    form = {"username": viewer.user.username, "password": PASSWORD}
+    assert client.post("/api/v1/auth/session", data=form).status_code == 200
+    client.cookies.clear()
+    bad = client.post(
+        "/api/v1/auth/session", json={"username": viewer.user.username, "password": "no"}
+    )
+    assert_problem(bad, 401)
+    assert "set-cookie" not in bad.headers
+    assert_problem(client.post("/api/v1/auth/session", json={"username": "x"}), 422, "password")
+    assert_problem(client.post("/api/v1/auth/session", content=b"x"), 415)
+
+
+def _issue_key(client: StrictClient, actor: Actor, **body: object) -> dict[str, object]:
+    response = client.post("/api/v1/api-keys", json={"name": "ci", **body}, headers=actor.headers)
+    assert response.status_code == 201, response.text
+    assert response.headers["location"].endswith(f"/api-keys/{response.json()['id']}")
+    result: dict[str, object] = response.json()
+    return result
+
+
+def test_api_key_acts_as_owner_within_scope(
+    client: StrictClient, engine: Engine, engineer: Actor
+) -> None:
+    read = _issue_key(client, engineer, scope="read")
+    write = _issue_key(client, engineer, scope="write")
+    assert str(read["key"]).startswith("rl_")
+    me = client.get("/api/v1/auth/me", headers={"X-API-Key": str(read["key"])})
+    assert me.json()["scope"] == "read" and me.json()["via"] == "api_key"
+    # Also accepted as a bearer token.
+    me = client.get("/api/v1/auth/me", headers={"Authorization": f"Bearer {write['key']}"})
+    assert me.json()["scope"] == "write"
+    # A read key cannot mint a write key; an engineer cannot hold an admin key.
+    response = client.post(
+        "/api/v1/api-keys",
+        json={"name": "x", "scope": "write"},
+        headers={"X-API-Key": str(read["key"])},
+    )
+    assert_problem(response, 403)
+    response = client.post(
+        "/api/v1/api-keys", json={"name": "x", "scope": "admin"}, headers=engineer.headers
+    )
+    assert_problem(response, 403, "admin")
+    # last_used_at was recorded; the listing never shows secrets.
+    with Session(engine) as session:
+        key = session.get(ApiKey, read["id"])
+        assert key is not None and key.last_used_at is not None
+    listing = client.get("/api/v1/api-keys", headers=engineer.headers)
+    assert listing.json()["total"] == 2
+    assert str(read["key"]) not in listing.text and "key_hash" not in listing.text
+
+
+def test_revoked_and_expired_keys_are_401(
+    client: StrictClient, engine: Engine, engineer: Actor, other_engineer: Actor
+) -> None:
+    key = _issue_key(client, engineer)
+    headers = {"X-API-Key": str(key["key"])}
+    assert client.get("/api/v1/auth/me", headers=headers).status_code == 200
+    # Another engineer cannot see or revoke it.
+    assert_problem(
+        client.delete(f"/api/v1/api-keys/{key['id']}", headers=other_engineer.headers), 404
+    )
+    revoked = client.delete(f"/api/v1/api-keys/{key['id']}", headers=engineer.headers)
+    assert revoked.json()["revoked_at"] is not None
+    assert_problem(client.get("/api/v1/auth/me", headers=headers), 401, "revoked")
+
+    soon = (datetime.now(UTC) + timedelta(hours=1)).isoformat()
+    expiring = _issue_key(client, engineer, expires_at=soon)
+    with Session(engine) as session:
+        row = session.get(ApiKey, expiring["id"])
+        assert row is not None
+        row.expires_at = datetime.now(UTC) - timedelta(seconds=1)
+        session.commit()
+    response = client.get("/api/v1/auth/me", headers={"X-API-Key": str(expiring["key"])})
+    assert_problem(response, 401, "expired")
+    assert_problem(client.get("/api/v1/auth/me", headers={"X-API-Key": "rl_unknown"}), 401)
+    past = (datetime.now(UTC) - timedelta(hours=1)).isoformat()
+    response = client.post(
+        "/api/v1/api-keys", json={"name": "x", "expires_at": past}, headers=engineer.headers
+    )
+    assert_problem(response, 422, "future")
+
+
+def test_admin_manages_anyones_keys(client: StrictClient, admin: Actor, engineer: Actor) -> None:
+    key = _issue_key(client, admin, owner_id=engineer.id, scope="write")
+    assert key["owner_id"] == engineer.id
+    assert (
+        client.get("/api/v1/auth/me", headers={"X-API-Key": str(key["key"])}).json()["id"]
+        == engineer.id
+    )
+    listing = client.get(f"/api/v1/api-keys?owner_id={engineer.id}", headers=admin.headers)
+    assert [k["id"] for k in listing.json()["items"]] == [key["id"]]
+    assert_problem(
+        client.get(f"/api/v1/api-keys?owner_id={admin.id}", headers=engineer.headers), 403
+    )
+    response = client.delete(f"/api/v1/api-keys/{key['id']}", headers=admin.headers)
+    assert response.status_code == 200
+    admin_key = _issue_key(client, admin, scope="admin")
+    me = client.get("/api/v1/auth/me", headers={"X-API-Key": str(admin_key["key"])})
+    assert me.json()["scope"] == "admin"
+
+
+def test_admin_key_of_a_demoted_admin_loses_its_rights(
+    client: StrictClient, engine: Engine, admin: Actor
+) -> None:
+    key = _issue_key(client, admin, scope="admin")
+    with Session(engine) as session:
+        user = session.get(User, admin.id)
+        assert user is not None
+        user.role = Role.VIEWER.value
+        session.commit()
+    me = client.get("/api/v1/auth/me", headers={"X-API-Key": str(key["key"])})
+    assert me.json()["scope"] == "read"
