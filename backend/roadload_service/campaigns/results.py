@@ -1,0 +1,387 @@
+"""The read side of campaigns: listing, describing, deleting, results, drill-down and roads.
+
+`roadload_service.campaigns.service` creates and runs campaigns; this module answers questions
+about them for the API. Every function raises the service's errors
+(`CampaignNotFoundError` → 404, `CampaignInputError` → 422, `CampaignStateError` → 409), which
+the views map to problems.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import logging
+import shutil
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from sqlalchemy import func, select
+from sqlalchemy.orm import Session
+
+from roadload import (
+    SITUATIONS,
+    CampaignResult,
+    CampaignSettings,
+    regenerate_road,
+    write_opencrg,
+    write_profile_csv,
+)
+from roadload_service.campaigns.models import Campaign
+from roadload_service.campaigns.service import (
+    CampaignInputError,
+    CampaignNotFoundError,
+    CampaignStateError,
+    campaign_status,
+)
+from roadload_service.campaigns.storage import campaign_dir
+from roadload_service.datasets.models import DatasetVersion, Region
+from roadload_service.datasets.service import load_version
+from roadload_service.jobs import service as jobs
+from roadload_service.jobs.models import Job
+from roadload_service.settings import Settings
+
+log = logging.getLogger(__name__)
+
+ROAD_FORMATS = ("csv", "crg")
+SIMULATION_ORDERS = ("severity", "index")
+
+
+def get_campaign(session: Session, campaign_id: int) -> Campaign:
+    """Return campaign ``campaign_id``.
+
+    Raises
+    ------
+    CampaignNotFoundError
+        No such campaign.
+    """
+    campaign = session.get(Campaign, campaign_id)
+    if campaign is None:
+        raise CampaignNotFoundError(f"no campaign {campaign_id}")
+    return campaign
+
+
+def describe(session: Session, campaign: Campaign) -> dict[str, Any]:
+    """Return a campaign's inputs and status, the members of ``CampaignOut``."""
+    status = campaign_status(session, campaign.id)
+    version = session.get(DatasetVersion, campaign.dataset_version_id)
+    if version is None:  # RESTRICT forbids it; a readable error beats an AttributeError
+        raise CampaignStateError(f"campaign {campaign.id}: its dataset version is gone")
+    return {
+        "id": campaign.id,
+        "name": campaign.name,
+        "owner_id": campaign.owner_id,
+        "status": status["status"],
+        "progress": status["progress"],
+        "eta_s": status["eta_s"],
+        "error": status["error"],
+        "cancel_requested": status["cancel_requested"],
+        "chunks_done": status["chunks_done"],
+        "chunks_total": status["chunks_total"],
+        "region": version.region.name,
+        "region_id": version.region_id,
+        "dataset_version_id": version.id,
+        "dataset_version_number": version.number,
+        "vehicle_id": campaign.vehicle_id,
+        "vehicle": dict(campaign.vehicle_snapshot),
+        "vehicle_overrides": dict(campaign.vehicle_overrides),
+        "settings": dict(campaign.settings),
+        "seed": int(campaign.seed),
+        "parent_id": campaign.parent_id,
+        "created_at": campaign.created_at,
+        "started_at": status["started_at"],
+        "finished_at": status["finished_at"],
+    }
+
+
+def list_campaigns(
+    session: Session,
+    *,
+    limit: int,
+    offset: int,
+    status: str | None = None,
+    region: str | None = None,
+    owner_id: int | None = None,
+) -> tuple[list[dict[str, Any]], int]:
+    """Return a page of campaigns (newest first) as `describe` dicts, and the total count."""
+    query = select(Campaign).join(Job, Job.id == Campaign.job_id)
+    if status is not None:
+        query = query.where(Job.status == status)
+    if owner_id is not None:
+        query = query.where(Campaign.owner_id == owner_id)
+    if region is not None:
+        query = (
+            query.join(DatasetVersion, DatasetVersion.id == Campaign.dataset_version_id)
+            .join(Region, Region.id == DatasetVersion.region_id)
+            .where(Region.name == region)
+        )
+    total = int(session.scalar(select(func.count()).select_from(query.subquery())) or 0)
+    rows = session.scalars(
+        query.order_by(Campaign.created_at.desc(), Campaign.id.desc()).limit(limit).offset(offset)
+    )
+    return [describe(session, c) for c in rows], total
+
+
+def delete_campaign(session: Session, settings: Settings, campaign_id: int) -> None:
+    """Delete a finished campaign, its job, chunks, tasks and files.
+
+    Comparisons that take it as their reference go with it (``ON DELETE CASCADE``); variants
+    keep their results and lose their parent link.
+
+    Raises
+    ------
+    CampaignNotFoundError
+        No such campaign.
+    CampaignStateError
+        It is queued or running: its workers would write into a campaign that is gone.
+    """
+    campaign = get_campaign(session, campaign_id)
+    job = session.get(Job, campaign.job_id) if campaign.job_id is not None else None
+    if job is not None and job.status in jobs.ACTIVE:
+        raise CampaignStateError(
+            f"campaign {campaign_id} is {job.status}; cancel it before deleting it"
+        )
+    session.delete(campaign)
+    session.flush()
+    if job is not None:
+        session.delete(job)
+    session.commit()
+    # Files last: a failed commit must not leave a row whose files are gone.
+    shutil.rmtree(settings.data_dir / campaign_dir(campaign_id), ignore_errors=True)
+
+
+# -- results ------------------------------------------------------------------------------------
+def _result_path(settings: Settings, campaign: Campaign) -> Path:
+    if campaign.result_path is None:
+        session = Session.object_session(campaign)
+        job = None
+        if session is not None and campaign.job_id is not None:
+            job = session.get(Job, campaign.job_id)
+        status = job.status if job is not None else "unknown"
+        raise CampaignStateError(
+            f"campaign {campaign.id} has no result yet (status {status}); results exist once it "
+            "has succeeded"
+        )
+    return settings.data_dir / campaign.result_path
+
+
+@lru_cache(maxsize=16)
+def _parsed(path: str, mtime_ns: int, size: int) -> tuple[dict[str, Any], CampaignResult]:
+    # Keyed on the file's identity as well as its name: SQLite may reuse the id (and so the
+    # path) of a deleted campaign, and a cached result must never outlive its file.
+    doc: dict[str, Any] = json.loads(Path(path).read_text(encoding="utf-8"))
+    return doc, CampaignResult.from_dict(doc)
+
+
+def _load(settings: Settings, campaign: Campaign) -> tuple[dict[str, Any], CampaignResult]:
+    path = _result_path(settings, campaign)
+    try:
+        stat = path.stat()
+    except FileNotFoundError:
+        raise CampaignStateError(f"campaign {campaign.id}: its result file is missing") from None
+    return _parsed(str(path), stat.st_mtime_ns, stat.st_size)
+
+
+def result_bytes(settings: Settings, campaign: Campaign) -> bytes:
+    """Return the campaign's result.json as stored (the CLI's document), byte for byte.
+
+    Raises
+    ------
+    CampaignStateError
+        The campaign has not succeeded.
+    """
+    path = _result_path(settings, campaign)
+    try:
+        return path.read_bytes()
+    except FileNotFoundError:
+        raise CampaignStateError(f"campaign {campaign.id}: its result file is missing") from None
+
+
+def result_document(settings: Settings, campaign: Campaign) -> dict[str, Any]:
+    """Return the parsed result.json (shared: callers must not modify it)."""
+    return _load(settings, campaign)[0]
+
+
+def campaign_result(settings: Settings, campaign: Campaign) -> CampaignResult:
+    """Return the campaign's `roadload.CampaignResult` (shared: treat it as read-only)."""
+    return _load(settings, campaign)[1]
+
+
+def check_criterion(doc: dict[str, Any], criterion: str | None) -> str:
+    """Return ``criterion``, or the result's first one when None.
+
+    Raises
+    ------
+    CampaignInputError
+        The result has no such criterion.
+    """
+    criteria = list(doc["settings"]["criteria"])
+    if criterion is None:
+        return str(criteria[0])
+    if criterion not in criteria:
+        raise CampaignInputError(
+            f"criterion must be one of {', '.join(criteria)} for this campaign, got {criterion!r}"
+        )
+    return criterion
+
+
+def customers_csv(doc: dict[str, Any]) -> str:
+    """Return one row per virtual customer: index, simulated customer, damage per criterion."""
+    criteria = list(doc["settings"]["criteria"])
+    out = io.StringIO()
+    writer = csv.writer(out, lineterminator="\n")
+    writer.writerow(["customer", "simulated_customer", *(f"damage_{c}" for c in criteria)])
+    columns = [doc["customers"][c] for c in criteria]
+    for i, s in enumerate(doc["customer_simulation"]):
+        # repr: the shortest text that reads back as the same float64.
+        writer.writerow([i, s, *(repr(float(col[i])) for col in columns)])
+    return out.getvalue()
+
+
+def simulations_csv(doc: dict[str, Any]) -> str:
+    """Return one row per simulated profile (s, j): its draws and damage per criterion."""
+    criteria = list(doc["settings"]["criteria"])
+    draws = doc["draws"]
+    out = io.StringIO()
+    writer = csv.writer(out, lineterminator="\n")
+    writer.writerow(
+        [
+            "s",
+            "situation",
+            "road_type",
+            "payload",
+            "s0_m3",
+            "theta",
+            "speed_kmh",
+            *(f"damage_{c}" for c in criteria),
+        ]
+    )
+    for s, row in enumerate(draws["S0"]):
+        for j, sit in enumerate(SITUATIONS):
+            writer.writerow(
+                [
+                    s,
+                    j,
+                    sit.road_type,
+                    sit.payload,
+                    repr(float(row[j])),
+                    repr(float(draws["theta"][s][j])),
+                    repr(float(draws["speed_kmh"][s][j])),
+                    *(repr(float(doc["simulations"][c][s][j])) for c in criteria),
+                ]
+            )
+    return out.getvalue()
+
+
+def rank_simulations(
+    doc: dict[str, Any], criterion: str | None, order: str, limit: int
+) -> tuple[str, int, list[dict[str, Any]]]:
+    """Rank the simulated profiles by damage of one criterion.
+
+    Parameters
+    ----------
+    doc : dict
+        A result.json document.
+    criterion : str or None
+        Default: the result's first criterion.
+    order : {"severity", "index"}
+        Most damaging first, or by (s, j).
+    limit : int
+        At most this many rows.
+
+    Returns
+    -------
+    criterion : str
+    total : int
+        N × 15.
+    items : list of dict
+        The members of ``SimulationOut``.
+
+    Raises
+    ------
+    CampaignInputError
+        Unknown criterion or order.
+    """
+    criterion = check_criterion(doc, criterion)
+    if order not in SIMULATION_ORDERS:
+        raise CampaignInputError(f"order must be one of {', '.join(SIMULATION_ORDERS)}")
+    damage = np.asarray(doc["simulations"][criterion], dtype=np.float64)
+    flat = damage.ravel()
+    # Stable sort on the negated damage: ties keep (s, j) order, so pages are reproducible.
+    ranking = np.argsort(-flat, kind="stable") if order == "severity" else np.arange(flat.size)
+    draws = doc["draws"]
+    items = []
+    for k in ranking[:limit]:
+        s, j = divmod(int(k), len(SITUATIONS))
+        items.append(
+            {
+                "s": s,
+                "situation": j,
+                "road_type": SITUATIONS[j].road_type,
+                "payload": SITUATIONS[j].payload,
+                "s0_m3": float(draws["S0"][s][j]),
+                "theta": float(draws["theta"][s][j]),
+                "speed_kmh": float(draws["speed_kmh"][s][j]),
+                "damage": float(flat[k]),
+            }
+        )
+    return criterion, int(flat.size), items
+
+
+@dataclass(frozen=True)
+class RoadFile:
+    """A regenerated road profile as a downloadable file."""
+
+    filename: str
+    media_type: str
+    content: str
+    s0_m3: float
+    theta: float
+    speed_kmh: float
+
+
+def road_file(
+    session: Session, settings: Settings, campaign: Campaign, s: int, j: int, fmt: str
+) -> RoadFile:
+    """Regenerate the road simulated customer ``s`` drove in situation ``j``.
+
+    The profile is rebuilt from the campaign's own dataset version, settings and seed
+    (`roadload.regenerate_road`), so it is the very profile the campaign simulated; nothing
+    is stored.
+
+    Raises
+    ------
+    CampaignNotFoundError
+        ``s`` or ``j`` out of range (there is no such profile).
+    CampaignInputError
+        Unknown format.
+    """
+    if fmt not in ROAD_FORMATS:
+        raise CampaignInputError(f"format must be one of {', '.join(ROAD_FORMATS)}")
+    config = CampaignSettings.from_dict(campaign.settings)
+    n = config.simulations_per_situation
+    if not 0 <= s < n:
+        raise CampaignNotFoundError(f"campaign {campaign.id} has simulated customers 0..{n - 1}")
+    if not 0 <= j < len(SITUATIONS):
+        raise CampaignNotFoundError(f"situations are 0..{len(SITUATIONS) - 1}")
+    version = session.get(DatasetVersion, campaign.dataset_version_id)
+    if version is None:
+        raise CampaignStateError(f"campaign {campaign.id}: its dataset version is gone")
+    dataset = load_version(version, settings.data_dir)
+    s0, theta, speed, profile = regenerate_road(dataset, config, int(campaign.seed), s, j)
+    sit = SITUATIONS[j]
+    out = io.StringIO()
+    stem = f"campaign{campaign.id}_s{s}_j{j}_{sit.road_type}"
+    if fmt == "csv":
+        write_profile_csv(out, profile.heights, profile.spatial_step_m)
+        return RoadFile(f"{stem}.csv", "text/csv", out.getvalue(), s0, theta, speed)
+    comment = (
+        f"roadload campaign {campaign.id}, simulated customer {s}, situation {j} "
+        f"({sit.road_type}, payload {sit.payload}): S0 {s0:.6g} m3, theta {theta:.6g}, "
+        f"speed {speed:.6g} km/h, seed {int(campaign.seed)}"
+    )
+    write_opencrg(out, profile.heights, profile.spatial_step_m, comment=comment)
+    return RoadFile(f"{stem}.crg", "text/plain", out.getvalue(), s0, theta, speed)

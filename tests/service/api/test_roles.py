@@ -1,0 +1,155 @@
+"""Every route of the app against the access table.
+
+`ROLE_TABLE` maps each "METHOD path" to the least role that may call it. The first test fails
+when a route has no entry (or an entry names no route): a new endpoint cannot ship without
+stating who may call it. The second calls every route as every kind of caller (ids that do
+not exist, empty bodies) and checks that callers below the minimum get 401/403 and callers
+at or above it get past authorisation (any other status, never a 5xx).
+"""
+
+from __future__ import annotations
+
+import re
+
+import pytest
+from fastapi import FastAPI
+from sqlalchemy import Engine
+
+from roadload_service.app import iter_routes
+from roadload_service.auth.models import Role
+from roadload_service.settings import Settings
+
+from .conftest import Actor, StrictClient, make_actor
+
+ANONYMOUS, VIEWER, ENGINEER, ADMIN = 0, 1, 2, 3
+V1 = "/api/v1"
+
+ROLE_TABLE: dict[str, int] = {
+    "GET /openapi.json": ANONYMOUS,
+    "GET /docs": ANONYMOUS,
+    "GET /docs/oauth2-redirect": ANONYMOUS,
+    "GET /healthz": ANONYMOUS,
+    "GET /readyz": ANONYMOUS,
+    f"POST {V1}/auth/token": ANONYMOUS,
+    f"POST {V1}/auth/session": ANONYMOUS,
+    f"POST {V1}/auth/logout": VIEWER,
+    f"GET {V1}/auth/me": VIEWER,
+    f"GET {V1}/users": ADMIN,
+    f"POST {V1}/users": ADMIN,
+    f"GET {V1}/users/{{user_id}}": ADMIN,
+    f"PATCH {V1}/users/{{user_id}}": ADMIN,
+    f"GET {V1}/api-keys": VIEWER,
+    f"POST {V1}/api-keys": VIEWER,
+    f"GET {V1}/api-keys/{{key_id}}": VIEWER,
+    f"DELETE {V1}/api-keys/{{key_id}}": VIEWER,
+    f"GET {V1}/audit": ADMIN,
+    f"GET {V1}/regions": VIEWER,
+    f"POST {V1}/regions": ADMIN,
+    f"GET {V1}/regions/{{region_id}}": VIEWER,
+    f"GET {V1}/regions/{{region_id}}/versions": VIEWER,
+    f"POST {V1}/regions/{{region_id}}/versions": ADMIN,
+    f"GET {V1}/regions/{{region_id}}/versions/{{number}}": VIEWER,
+    f"GET {V1}/regions/{{region_id}}/versions/{{a}}/diff/{{b}}": VIEWER,
+    f"GET {V1}/regions/{{region_id}}/versions/{{number}}/export": VIEWER,
+    f"POST {V1}/regions/{{region_id}}/versions/import": ADMIN,
+    f"GET {V1}/regions/{{region_id}}/versions/{{number}}/survey": VIEWER,
+    f"POST {V1}/regions/{{region_id}}/survey": ADMIN,
+    f"GET {V1}/vehicles": VIEWER,
+    f"POST {V1}/vehicles": ENGINEER,
+    f"GET {V1}/vehicles/{{vehicle_id}}": VIEWER,
+    f"PATCH {V1}/vehicles/{{vehicle_id}}": ENGINEER,
+    f"DELETE {V1}/vehicles/{{vehicle_id}}": ENGINEER,
+    f"POST {V1}/measurements": ENGINEER,
+    f"GET {V1}/measurements": VIEWER,
+    f"GET {V1}/measurements/{{measurement_id}}": VIEWER,
+    f"DELETE {V1}/measurements/{{measurement_id}}": ENGINEER,
+    # Campaigns and comparisons (roadload_service.campaigns.views).
+    f"POST {V1}/campaigns": ENGINEER,
+    f"GET {V1}/campaigns": VIEWER,
+    f"GET {V1}/campaigns/{{campaign_id}}": VIEWER,
+    f"DELETE {V1}/campaigns/{{campaign_id}}": ENGINEER,
+    f"POST {V1}/campaigns/{{campaign_id}}/cancel": ENGINEER,
+    f"POST {V1}/campaigns/{{campaign_id}}/variants": ENGINEER,
+    f"GET {V1}/campaigns/{{campaign_id}}/events": VIEWER,
+    f"GET {V1}/campaigns/{{campaign_id}}/plots/contributions": VIEWER,
+    f"GET {V1}/campaigns/{{campaign_id}}/plots/convergence": VIEWER,
+    f"GET {V1}/campaigns/{{campaign_id}}/plots/quantile": VIEWER,
+    f"GET {V1}/campaigns/{{campaign_id}}/results": VIEWER,
+    f"GET {V1}/campaigns/{{campaign_id}}/results.csv": VIEWER,
+    f"GET {V1}/campaigns/{{campaign_id}}/simulations": VIEWER,
+    f"GET {V1}/campaigns/{{campaign_id}}/simulations.csv": VIEWER,
+    f"GET {V1}/campaigns/{{campaign_id}}/simulations/{{s}}/situations/{{j}}/road.crg": VIEWER,
+    f"GET {V1}/campaigns/{{campaign_id}}/simulations/{{s}}/situations/{{j}}/road.csv": VIEWER,
+    f"POST {V1}/comparisons": ENGINEER,
+    f"GET {V1}/comparisons": VIEWER,
+    f"GET {V1}/comparisons/{{comparison_id}}": VIEWER,
+    f"GET {V1}/comparisons/{{comparison_id}}/plots/life": VIEWER,
+    f"GET {V1}/comparisons/{{comparison_id}}/plots/quantile": VIEWER,
+}
+
+
+def _routes(app: FastAPI) -> set[str]:
+    return {f"{r.method} {r.path}" for r in iter_routes(app)}
+
+
+def test_every_route_has_an_entry(app: FastAPI) -> None:
+    routes = _routes(app)
+    missing = sorted(routes - ROLE_TABLE.keys())
+    assert not missing, f"routes without an entry in ROLE_TABLE: {missing}"
+    stale = sorted(ROLE_TABLE.keys() - routes)
+    assert not stale, f"ROLE_TABLE entries naming no route: {stale}"
+
+
+def _callers(
+    engine: Engine, settings: Settings, client: StrictClient
+) -> list[tuple[str, int, dict[str, str]]]:
+    viewer = make_actor(engine, settings, Role.VIEWER)
+    engineer = make_actor(engine, settings, Role.ENGINEER)
+    admin = make_actor(engine, settings, Role.ADMIN)
+
+    def key(actor: Actor, scope: str) -> dict[str, str]:
+        response = client.post(
+            "/api/v1/api-keys", json={"name": scope, "scope": scope}, headers=actor.headers
+        )
+        assert response.status_code == 201, response.text
+        return {"X-API-Key": response.json()["key"]}
+
+    return [
+        ("anonymous", ANONYMOUS, {}),
+        ("viewer", VIEWER, viewer.headers),
+        ("engineer", ENGINEER, engineer.headers),
+        ("admin", ADMIN, admin.headers),
+        # API keys act as their owner within their scope.
+        ("admin read key", VIEWER, key(admin, "read")),
+        ("admin write key", ENGINEER, key(admin, "write")),
+        ("engineer write key", ENGINEER, key(engineer, "write")),
+        ("engineer read key", VIEWER, key(engineer, "read")),
+    ]
+
+
+def test_routes_enforce_the_table(
+    app: FastAPI, client: StrictClient, engine: Engine, settings: Settings
+) -> None:
+    callers = _callers(engine, settings, client)
+    failures = []
+    for route, minimum in sorted(ROLE_TABLE.items()):
+        method, path = route.split(" ", 1)
+        url = re.sub(r"\{[^}]+\}", "999999", path)
+        for name, level, headers in callers:
+            kwargs: dict[str, object] = {"headers": headers}
+            if method in {"POST", "PATCH", "PUT"}:
+                kwargs["json"] = {}
+            response = client.request(method, url, **kwargs)  # type: ignore[arg-type]
+            status = response.status_code
+            if level < minimum:
+                expected = 401 if level == ANONYMOUS else 403
+                if status != expected:
+                    failures.append(f"{route} as {name}: {status}, expected {expected}")
+            elif status in (401, 403):
+                failures.append(f"{route} as {name}: {status} {response.text[:120]}")
+    assert not failures, "\n".join(failures)
+
+
+@pytest.mark.parametrize("path", ["/healthz", "/readyz", "/docs", "/openapi.json"])
+def test_public_routes(client: StrictClient, path: str) -> None:
+    assert client.get(path).status_code == 200
