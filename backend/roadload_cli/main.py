@@ -400,6 +400,11 @@ def build_parser() -> argparse.ArgumentParser:
     ident.add_argument("profile", help="profile .csv (distance_m,height_m) or .crg")
     ident.add_argument("--section-length-m", type=_positive_float, default=200.0, help="[200]")
     ident.set_defaults(func=_cmd_road_identify)
+
+    # db, admin, backup, restore, api, worker, serve: they import the service only when run.
+    from roadload_cli.service_commands import register
+
+    register(sub)
     return parser
 
 
