@@ -3,6 +3,7 @@
 import json
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -295,3 +296,18 @@ def test_console_script_end_to_end(tmp_path: Path) -> None:
         text=True,
     )
     assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
+
+
+def test_numerical_commands_do_not_load_the_service(tmp_path: Path) -> None:
+    """ARCHITECTURE.md: the CLI imports the service and worker only inside those commands."""
+    code = (
+        "import sys\n"
+        "from roadload_cli.main import main\n"
+        f"code = main(['road', 'generate', '--s0', '1e-4', '--length-km', '0.2', '--out', "
+        f"{str(tmp_path / 'p.csv')!r}])\n"
+        "heavy = sorted({m.split('.')[0] for m in sys.modules} & {'fastapi', 'sqlalchemy', "
+        "'celery', 'uvicorn', 'roadload_service', 'roadload_worker', 'plotly'})\n"
+        "print(code, ','.join(heavy))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split("\n")[-2].strip() == "0", out.stdout
