@@ -1,0 +1,1 @@
+"""End-to-end tests: the service over real HTTP with real worker subprocesses."""
