@@ -348,6 +348,8 @@ class RestartableRedis:
     def __init__(self) -> None:
         exe = shutil.which("redis-server")
         if exe is None:
+            if os.environ.get("ROADLOAD_REQUIRE_SERVICES") == "1":
+                pytest.fail("redis-server not installed (ROADLOAD_REQUIRE_SERVICES=1)")
             pytest.skip("redis-server not installed")
         self.exe = exe
         self.port = _free_port()
@@ -412,14 +414,14 @@ def restartable_redis() -> Iterator[RestartableRedis]:
         server.stop()
 
 
+# Redis is the broker of the production setup only: run this test there alone.
+@pytest.mark.parametrize("setup", ["production"], indirect=True)
 def test_redis_restarted_empty_mid_run(
     setup: Setup,
     worker_factory: Callable[..., Worker],
     restartable_redis: RestartableRedis,
     cleanup_campaigns: list[int],
 ) -> None:
-    if setup.name != "production":
-        pytest.skip("Redis is the production setup's broker")
     from fastapi.testclient import TestClient
 
     from roadload_service.app import create_app
