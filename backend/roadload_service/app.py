@@ -19,7 +19,7 @@ from sqlalchemy import Engine
 from roadload_service.api.bodies import BodyLimitMiddleware
 from roadload_service.api.errors import install_problem_handlers
 from roadload_service.api.idempotency import install_idempotency
-from roadload_service.db import create_db_engine, session_factory
+from roadload_service.db import create_db_engine, read_only, session_factory
 from roadload_service.settings import Settings, get_settings
 
 API_PREFIX = "/api/v1"
@@ -81,7 +81,8 @@ def create_app(settings: Settings | None = None, *, engine: Engine | None = None
     Returns
     -------
     fastapi.FastAPI
-        With ``app.state.settings``, ``app.state.engine`` and ``app.state.sessionmaker``;
+        With ``app.state.settings``, ``app.state.engine``, ``app.state.sessionmaker`` and
+        ``app.state.read_sessionmaker`` (for requests that only read);
         OpenAPI at ``/openapi.json`` and ``/docs``.
     """
     from roadload_service.api.health import router as health_router
@@ -109,6 +110,8 @@ def create_app(settings: Settings | None = None, *, engine: Engine | None = None
     app.state.settings = settings
     app.state.engine = engine
     app.state.sessionmaker = session_factory(engine)
+    # GET and HEAD requests only read: on SQLite their transactions stay deferred (db.py).
+    app.state.read_sessionmaker = session_factory(read_only(engine))
     install_problem_handlers(app)
     install_idempotency(app)
     app.include_router(health_router)

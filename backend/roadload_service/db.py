@@ -112,6 +112,14 @@ def create_db_engine(settings: Settings, **kwargs: Any) -> Engine:
     Python's ``sqlite3`` module begins transactions lazily and on its own terms, which breaks
     SAVEPOINTs and makes SELECTs run outside the transaction. Following SQLAlchemy's documented
     recipe, the driver's handling is switched off and SQLAlchemy emits ``BEGIN`` itself.
+
+    On SQLite that ``BEGIN`` is ``BEGIN IMMEDIATE``: the transaction takes the write lock at
+    once, waiting up to the busy timeout for it. A deferred transaction that reads and then
+    writes cannot wait: if another connection committed after its read, SQLite refuses the
+    write at once ("database is locked", SQLITE_BUSY_SNAPSHOT) and only a retry of the whole
+    unit of work helps. Sessions that only read are bound to `read_only` engines, whose
+    transactions stay deferred and so run beside a writer (WAL). Every transaction must then be
+    short: one holding the write lock while it computes makes every other writer wait.
     """
     url = make_url(settings.database_url)
     if _is_sqlite(url):
@@ -134,11 +142,26 @@ def create_db_engine(settings: Settings, **kwargs: Any) -> Engine:
 
         @event.listens_for(engine, "begin")
         def _sqlite_begin(conn: Any) -> None:
-            conn.exec_driver_sql("BEGIN")
+            deferred = conn.get_execution_options().get(READ_ONLY_OPTION, False)
+            conn.exec_driver_sql("BEGIN" if deferred else "BEGIN IMMEDIATE")
 
         return engine
     kwargs.setdefault("pool_pre_ping", True)
     return create_engine(url, **kwargs)
+
+
+READ_ONLY_OPTION = "roadload_read_only"
+"""Execution option of `read_only` engines: on SQLite their transactions begin deferred."""
+
+
+def read_only(engine: Engine) -> Engine:
+    """Return ``engine`` (same pool) for sessions that only read.
+
+    On SQLite their transactions begin deferred, so they neither wait for nor block a writer.
+    A write in such a session must be the first statement of its transaction (commit first):
+    then SQLite waits for the lock as usual. On PostgreSQL nothing changes.
+    """
+    return engine.execution_options(**{READ_ONLY_OPTION: True})
 
 
 def session_factory(engine: Engine) -> sessionmaker[Session]:

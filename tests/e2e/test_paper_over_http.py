@@ -71,7 +71,6 @@ class Paper:
     results: dict[str, dict[str, Any]]
     comparisons: dict[str, dict[str, Any]]  # criterion -> GET /comparisons/{id}
     elapsed_s: float
-    retries: list[str]
 
     def get(self, path: str, **params: Any) -> httpx.Response:
         response = self.http.get(API + path, params=params)
@@ -88,27 +87,14 @@ def _ok(response: httpx.Response, status: int, stack: Stack) -> dict[str, Any]:
     return body
 
 
-RETRIES_503 = 5
+def _post(http: httpx.Client, path: str, **kw: Any) -> httpx.Response:
+    """POST once, with an ``Idempotency-Key`` as a careful client sends it.
 
-
-def _post(http: httpx.Client, retries: list[str], path: str, **kw: Any) -> httpx.Response:
-    """POST with an ``Idempotency-Key``, retrying a 503 ("retry later") a few times.
-
-    On SQLite a write request can get 503 "database is locked" at once (not after the busy
-    timeout) when a worker committed between the request's first read and its first write:
-    the deferred ``BEGIN`` cannot upgrade a stale WAL snapshot (SQLITE_BUSY_SNAPSHOT). The API
-    answers 503 and asks the client to retry, which is what a client does here; the retries
-    are counted and printed so the problem stays visible. Known bug, to be fixed in the
-    service (BEGIN IMMEDIATE for request transactions broke requests while a worker computed).
+    No retry: a 503 here (e.g. SQLite's "database is locked" while a worker commits) is a
+    service bug and fails the test.
     """
     headers = {"Idempotency-Key": uuid.uuid4().hex} if path != "/auth/token" else {}
-    for attempt in range(RETRIES_503 + 1):
-        response = http.post(API + path, headers=headers, **kw)
-        if response.status_code != 503 or attempt == RETRIES_503:
-            return response
-        retries.append(f"{path}: {response.json().get('detail')}")
-        time.sleep(0.2 * (attempt + 1))
-    raise AssertionError("unreachable")
+    return http.post(API + path, headers=headers, **kw)
 
 
 def _wait_succeeded(stack: Stack, http: httpx.Client, campaign_id: int) -> dict[str, Any]:
@@ -131,7 +117,6 @@ def _wait_succeeded(stack: Stack, http: httpx.Client, campaign_id: int) -> dict[
 def paper(stack: Stack) -> Any:
     """Log in, run A, B and A with kt × 1.25 on the workers, compare them with A as reference."""
     t0 = time.monotonic()
-    retries: list[str] = []
     with stack.client() as http:
         # Log in (OAuth2 password form) as the seeded admin.
         token = _ok(
@@ -145,10 +130,10 @@ def paper(stack: Stack) -> Any:
         created: dict[str, dict[str, Any]] = {}
         for region in ("A", "B"):
             body = {"region": region, "seed": SEED, "name": region, **SETTINGS}
-            created[region] = _ok(_post(http, retries, "/campaigns", json=body), 202, stack)
+            created[region] = _ok(_post(http, "/campaigns", json=body), 202, stack)
         variant = {"vehicle_overrides": {"tyre_stiffness_factor": 1.25}, "name": "A kt x1.25"}
         created["A kt x1.25"] = _ok(
-            _post(http, retries, f"/campaigns/{created['A']['id']}/variants", json=variant),
+            _post(http, f"/campaigns/{created['A']['id']}/variants", json=variant),
             202,
             stack,
         )
@@ -168,9 +153,9 @@ def paper(stack: Stack) -> Any:
                 "design_quantile": 0.99,
                 "criterion": criterion,
             }
-            made = _ok(_post(http, retries, "/comparisons", json=body), 201, stack)
+            made = _ok(_post(http, "/comparisons", json=body), 201, stack)
             comparisons[criterion] = _ok(http.get(f"{API}/comparisons/{made['id']}"), 200, stack)
-        yield Paper(stack, http, done, results, comparisons, time.monotonic() - t0, retries)
+        yield Paper(stack, http, done, results, comparisons, time.monotonic() - t0)
 
 
 # -- the tests --------------------------------------------------------------------------------
@@ -197,8 +182,7 @@ def test_campaigns_succeed_on_the_workers(paper: Paper) -> None:
     assert stiff["settings"] == a["settings"]
     assert a["vehicle_overrides"] == {} and b["vehicle_overrides"] == {}
     print(
-        f"\n[{paper.stack.name}] login → 3 campaigns → 2 comparisons: {paper.elapsed_s:.1f} s, "
-        f"{len(paper.retries)} POST(s) retried after 503: {paper.retries}"
+        f"\n[{paper.stack.name}] login → 3 campaigns → 2 comparisons: {paper.elapsed_s:.1f} s"
     )
 
 

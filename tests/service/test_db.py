@@ -1,15 +1,16 @@
 from __future__ import annotations
 
+import threading
 from datetime import UTC, datetime, timedelta, timezone
 from pathlib import Path
 
 import pytest
 from sqlalchemy import Engine, inspect, select, text
-from sqlalchemy.exc import IntegrityError, StatementError
+from sqlalchemy.exc import IntegrityError, OperationalError, StatementError
 from sqlalchemy.orm import Session
 
 from roadload_service.campaigns.models import CampaignChunk
-from roadload_service.db import create_db_engine
+from roadload_service.db import create_db_engine, read_only, session_factory
 from roadload_service.jobs.models import Job, JobKind
 from roadload_service.migrations import upgrade
 from roadload_service.models import Base
@@ -137,3 +138,72 @@ def test_create_all_installs_the_same_guard_as_the_migration(tmp_path: Path) -> 
     triggers = _sqlite_triggers(created)
     assert len(triggers) == 6 and "dataset_versions_no_update" in triggers
     assert triggers == _sqlite_triggers(migrated)
+
+
+# -- SQLite transactions: write lock at BEGIN, deferred for read-only sessions -----------------
+def _sqlite_engine(tmp_path: Path) -> Engine:
+    settings = Settings(
+        data_dir=tmp_path,
+        database_url=f"sqlite:///{tmp_path / 'lock.db'}",
+        sqlite_busy_timeout_ms=20_000,
+    )
+    engine = create_db_engine(settings)
+    with engine.begin() as conn:
+        conn.exec_driver_sql("CREATE TABLE t (v INTEGER)")
+    return engine
+
+
+def _count(engine: Engine) -> int:
+    with engine.connect() as conn:
+        return int(conn.exec_driver_sql("SELECT count(*) FROM t").scalar_one())
+
+
+def test_sqlite_read_then_write_survives_a_concurrent_writer(tmp_path: Path) -> None:
+    # The pattern of POST /campaigns or a cancel: read, then write, while a worker commits.
+    # With a deferred BEGIN the final write failed at once ("database is locked").
+    engine = _sqlite_engine(tmp_path)
+    factory = session_factory(engine)
+    other_committed = threading.Event()
+
+    def other_writer() -> None:
+        with factory() as other:
+            other.execute(text("INSERT INTO t VALUES (1)"))
+            other.commit()
+        other_committed.set()
+
+    with factory() as session:
+        assert session.execute(text("SELECT count(*) FROM t")).scalar_one() == 0
+        thread = threading.Thread(target=other_writer)
+        thread.start()
+        # The other writer waits for this transaction's lock instead of committing under it
+        # (it would need well under a millisecond otherwise).
+        assert not other_committed.wait(0.5)
+        session.execute(text("INSERT INTO t VALUES (2)"))
+        session.commit()
+    thread.join(20)
+    assert other_committed.is_set()
+    assert _count(engine) == 2
+    engine.dispose()
+
+
+def test_sqlite_read_only_session_neither_waits_for_nor_blocks_a_writer(tmp_path: Path) -> None:
+    engine = _sqlite_engine(tmp_path)
+    writer = session_factory(engine)
+    reader = session_factory(read_only(engine))
+    with reader() as r:
+        assert r.execute(text("SELECT count(*) FROM t")).scalar_one() == 0
+        with writer() as w:  # would wait 20 s (the busy timeout) if the reader held the lock
+            w.execute(text("INSERT INTO t VALUES (1)"))
+            w.commit()
+        # Still its own snapshot (WAL): the reader sees the table as when it began.
+        assert r.execute(text("SELECT count(*) FROM t")).scalar_one() == 0
+        # Why a read-only session must commit before it writes: its stale snapshot cannot
+        # start a write transaction, and SQLite says so at once.
+        with pytest.raises(OperationalError, match="locked"):
+            r.execute(text("INSERT INTO t VALUES (2)"))
+        r.rollback()
+        # A transaction that starts with its write is fine.
+        r.execute(text("INSERT INTO t VALUES (2)"))
+        r.commit()
+    assert _count(engine) == 2
+    engine.dispose()

@@ -9,13 +9,13 @@ from __future__ import annotations
 
 import secrets
 from collections.abc import Callable, Iterator, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from datetime import UTC, datetime, timedelta
 from typing import Annotated, Any, Literal, TypeVar
 
 from fastapi import Depends, Query, Request
 from fastapi.security import APIKeyHeader, OAuth2PasswordBearer
-from sqlalchemy import select
+from sqlalchemy import select, update
 from sqlalchemy.orm import Session
 
 from roadload_service.api.errors import ProblemError
@@ -54,9 +54,12 @@ def get_session(request: Request) -> Iterator[Session]:
     """Yield one session per request, rolled back if the request fails.
 
     Service code commits its own unit of work; whatever was not committed is rolled back when
-    the session closes, so a failed request leaves no partial change.
+    the session closes, so a failed request leaves no partial change. GET and HEAD requests get
+    a read-only session (on SQLite its transactions do not take the write lock; see db.py).
     """
-    with request.app.state.sessionmaker() as session:
+    safe = request.method in _SAFE_METHODS
+    factory = request.app.state.read_sessionmaker if safe else request.app.state.sessionmaker
+    with factory() as session:
         try:
             yield session
         except BaseException:
@@ -88,6 +91,7 @@ class Principal:
     scope: Action
     via: Literal["token", "api_key", "cookie"]
     api_key_id: int | None = None
+    touch_key: bool = field(default=False, repr=False)
 
     @property
     def is_admin(self) -> bool:
@@ -124,10 +128,12 @@ def _from_api_key(session: Session, plaintext: str) -> Principal:
     if key.expires_at is not None and key.expires_at <= now:
         raise _unauthorized("API key expired")
     user = _active_user(session, key.owner_id)
-    if key.last_used_at is None or now - key.last_used_at >= LAST_USED_RESOLUTION:
-        key.last_used_at = now  # committed by current_principal
     return Principal(
-        user=user, scope=_effective_scope(user.role, key.scope), via="api_key", api_key_id=key.id
+        user=user,
+        scope=_effective_scope(user.role, key.scope),
+        via="api_key",
+        api_key_id=key.id,
+        touch_key=key.last_used_at is None or now - key.last_used_at >= LAST_USED_RESOLUTION,
     )
 
 
@@ -153,11 +159,22 @@ def current_principal(
         cookie-authenticated state-changing request lacks the right ``X-CSRF-Token``.
     """
     principal = _authenticate(request, session, settings)
-    # End the read transaction of the lookup now. A view may stream a large upload before it
-    # writes: holding a transaction that long would pin a pooled PostgreSQL connection, and on
-    # SQLite (WAL) a transaction whose snapshot went stale cannot start writing. Nothing is
-    # pending, so this commit writes nothing; the user object stays loaded.
+    # End the transaction of the lookup now. A view may stream a large upload before it
+    # writes: holding a transaction that long would pin a pooled PostgreSQL connection and, on
+    # SQLite, the write lock. Nothing is pending, so this commit writes nothing; the user
+    # object stays loaded.
     session.commit()
+    if principal.touch_key and principal.api_key_id is not None:
+        # Its own transaction, whose first statement is the write: on SQLite a read-only
+        # (deferred) transaction that read first could not start writing once another
+        # connection had committed, but one that starts with a write waits for the lock.
+        session.execute(
+            update(ApiKey)
+            .where(ApiKey.id == principal.api_key_id)
+            .values(last_used_at=datetime.now(UTC))
+            .execution_options(synchronize_session=False)
+        )
+        session.commit()
     return principal
 
 

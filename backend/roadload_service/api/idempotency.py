@@ -7,7 +7,9 @@ first request is still running: 409. Keys are kept for `KEY_TTL`.
 
 Views opt in with ``idem: IdempotencyDep`` and return ``idem.respond(status, body, location)``.
 The key row is written in its own transaction before the view runs (so concurrent retries see
-it) and removed if the view fails, so a request that got an error can be retried as is.
+it) and removed if the view fails, so a request that got an error can be retried as is. All of
+it goes through the request's own session: a second session opened while the request's one
+holds SQLite's write lock would wait for a lock its own request never lets go of.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ from fastapi.encoders import jsonable_encoder
 from fastapi.responses import JSONResponse, Response
 from sqlalchemy import delete, select
 from sqlalchemy.exc import IntegrityError
-from sqlalchemy.orm import Session, sessionmaker
+from sqlalchemy.orm import Session
 from starlette.concurrency import run_in_threadpool
 
 from roadload_service.api.deps import CurrentUser, Principal, SessionDep
@@ -52,17 +54,9 @@ class Idempotency:
         The client's ``Idempotency-Key``.
     """
 
-    def __init__(
-        self,
-        factory: sessionmaker[Session] | None,
-        user_id: int,
-        route: str,
-        key: str | None,
-        request_session: Session | None = None,
-    ) -> None:
+    def __init__(self, session: Session, user_id: int, route: str, key: str | None) -> None:
         self.key = key
-        self._request_session = request_session
-        self._factory = factory
+        self._session = session
         self._user_id = user_id
         self._route = route
         self._row_id: int | None = None
@@ -86,49 +80,41 @@ class Idempotency:
             422 when the key was used with a different request, 409 while the first request
             with this key is still running.
         """
-        if self.key is None or self._factory is None:
+        if self.key is None:
             return None
+        session = self._session
         for _ in range(2):
-            with self._factory() as session:
-                row = session.scalar(
-                    select(IdempotencyKey).where(
-                        IdempotencyKey.user_id == self._user_id,
-                        IdempotencyKey.route == self._route,
-                        IdempotencyKey.key == self.key,
-                    )
+            row = session.scalar(
+                select(IdempotencyKey).where(
+                    IdempotencyKey.user_id == self._user_id,
+                    IdempotencyKey.route == self._route,
+                    IdempotencyKey.key == self.key,
                 )
-                if row is not None and row.created_at < datetime.now(UTC) - KEY_TTL:
-                    session.delete(row)
-                    session.commit()
-                    row = None
-                if row is not None:
-                    return self._replay(row, fingerprint)
-                row = IdempotencyKey(
-                    user_id=self._user_id,
-                    key=self.key,
-                    route=self._route,
-                    fingerprint=fingerprint,
-                )
-                session.add(row)
+            )
+            if row is not None and row.created_at < datetime.now(UTC) - KEY_TTL:
+                session.delete(row)
+                session.commit()
+                row = None
+            if row is not None:
                 try:
-                    session.commit()
-                except IntegrityError:
-                    # A concurrent request with this key claimed it between our read and
-                    # write: look again, which replays or reports it in progress.
-                    session.rollback()
-                    continue
-                self._row_id = row.id
-                self._end_request_snapshot()
-                return None
+                    return self._replay(row, fingerprint)
+                finally:
+                    session.rollback()  # let go of the transaction (and SQLite's lock) now
+            row = IdempotencyKey(
+                user_id=self._user_id, key=self.key, route=self._route, fingerprint=fingerprint
+            )
+            session.add(row)
+            try:
+                session.commit()
+            except IntegrityError:
+                # A concurrent request with this key claimed it between our read and write
+                # (PostgreSQL; on SQLite the write lock serialises the two): look again, which
+                # replays or reports it in progress.
+                session.rollback()
+                continue
+            self._row_id = row.id
+            return None
         raise ProblemError(409, f"a request with this {HEADER} is in progress; retry later")
-
-    def _end_request_snapshot(self) -> None:
-        # The request's session has read the principal inside a transaction. On SQLite (WAL)
-        # that snapshot predates our claim's commit, and a transaction whose snapshot is stale
-        # cannot start writing ("database is locked"); ending it lets the view's work begin a
-        # fresh one. Nothing is pending in it at this point, so this commit writes nothing.
-        if self._request_session is not None:
-            self._request_session.commit()
 
     def _replay(self, row: IdempotencyKey, fingerprint: str) -> Response:
         if row.fingerprint != fingerprint:
@@ -168,24 +154,28 @@ class Idempotency:
         body = jsonable_encoder(content)
         headers = {"Location": location} if location else None
         response = JSONResponse(body, status_code=status_code, headers=headers)
-        if self._row_id is not None and self._factory is not None:
-            with self._factory() as session:
-                row = session.get(IdempotencyKey, self._row_id)
-                if row is not None:
-                    row.status_code = status_code
-                    row.response_body = bytes(response.body).decode("utf-8")
-                    row.location = location
-                    session.commit()
+        if self._row_id is not None:
+            # The view has committed its work; whatever it read since is discarded.
+            session = self._session
+            session.rollback()
+            row = session.get(IdempotencyKey, self._row_id)
+            if row is not None:
+                row.status_code = status_code
+                row.response_body = bytes(response.body).decode("utf-8")
+                row.location = location
+                session.commit()
             self._row_id = None
         return response
 
     def release(self) -> None:
         """Forget the claim of a request that failed, so the client may retry with the key."""
-        if self._row_id is None or self._factory is None:
+        if self._row_id is None:
             return
-        with self._factory() as session:
-            session.execute(delete(IdempotencyKey).where(IdempotencyKey.id == self._row_id))
-            session.commit()
+        session = self._session
+        # Whatever the failed view left pending is dropped before the key is.
+        session.rollback()
+        session.execute(delete(IdempotencyKey).where(IdempotencyKey.id == self._row_id))
+        session.commit()
         self._row_id = None
 
 
@@ -201,9 +191,8 @@ def _key_of(request: Request) -> str | None:
 
 def _new(request: Request, principal: Principal, session: Session) -> Idempotency:
     key = _key_of(request)
-    factory = request.app.state.sessionmaker if key is not None else None
     route = f"{request.method} {request.url.path}"
-    return Idempotency(factory, principal.user.id, route, key, session)
+    return Idempotency(session, principal.user.id, route, key)
 
 
 def _fingerprint(request: Request, body: bytes) -> str:

@@ -93,6 +93,9 @@ def create_comparison(
     given = list(dict.fromkeys(campaign_ids))
     ids = given if reference_campaign_id in given else [reference_campaign_id, *given]
     campaigns = {i: _succeeded(session, i) for i in ids}
+    # End the transaction before the bootstrap, which may take seconds: on SQLite it holds the
+    # write lock, which the workers need meanwhile. The rows stay loaded (expire_on_commit off).
+    session.commit()
     results: dict[str, CampaignResult] = {
         str(i): campaign_result(settings, c) for i, c in campaigns.items()
     }

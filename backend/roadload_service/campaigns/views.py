@@ -247,7 +247,7 @@ async def campaign_events(
     # pooled connection, and on SQLite an open read snapshot, for the stream's whole life:
     # yield-dependencies are closed only after the response. Each poll opens its own.
     await run_in_threadpool(session.close)
-    factory = request.app.state.sessionmaker
+    factory = request.app.state.read_sessionmaker
 
     def read() -> dict[str, Any]:
         with factory() as session, _service_errors():

@@ -52,24 +52,25 @@ def test_same_key_on_another_route_is_independent(client: StrictClient, admin: A
 def test_key_in_progress_is_409_and_released_key_is_free(app: FastAPI, admin: Actor) -> None:
     factory = app.state.sessionmaker
     key = uuid.uuid4().hex
-    first = Idempotency(factory, admin.id, "POST /x", key)
-    assert first.begin("fp") is None  # claimed, no response yet
-    with pytest.raises(ProblemError) as info:
-        Idempotency(factory, admin.id, "POST /x", key).begin("fp")
-    assert info.value.status == 409
-    first.release()
-    with factory() as session:
-        count = session.scalar(
-            select(func.count()).select_from(IdempotencyKey).where(IdempotencyKey.key == key)
-        )
-    assert count == 0
-    second = Idempotency(factory, admin.id, "POST /x", key)
-    assert second.begin("fp") is None
-    response = second.respond(201, {"ok": True}, "/x/1")
-    assert response.status_code == 201
-    replay = Idempotency(factory, admin.id, "POST /x", key).begin("fp")
-    assert replay is not None and replay.status_code == 201
-    assert replay.headers["location"] == "/x/1" and replay.body == b'{"ok":true}'
+    with factory() as s1, factory() as s2, factory() as s3, factory() as s4:
+        first = Idempotency(s1, admin.id, "POST /x", key)
+        assert first.begin("fp") is None  # claimed, no response yet
+        with pytest.raises(ProblemError) as info:
+            Idempotency(s2, admin.id, "POST /x", key).begin("fp")
+        assert info.value.status == 409
+        first.release()
+        with factory() as session:
+            count = session.scalar(
+                select(func.count()).select_from(IdempotencyKey).where(IdempotencyKey.key == key)
+            )
+        assert count == 0
+        second = Idempotency(s3, admin.id, "POST /x", key)
+        assert second.begin("fp") is None
+        response = second.respond(201, {"ok": True}, "/x/1")
+        assert response.status_code == 201
+        replay = Idempotency(s4, admin.id, "POST /x", key).begin("fp")
+        assert replay is not None and replay.status_code == 201
+        assert replay.headers["location"] == "/x/1" and replay.body == b'{"ok":true}'
 
 
 def test_overlong_key_is_422(client: StrictClient, admin: Actor) -> None:
