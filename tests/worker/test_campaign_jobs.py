@@ -10,11 +10,12 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
+from datetime import UTC, datetime, timedelta
 from functools import cache
 from typing import Any
 
 import pytest
-from sqlalchemy import func, select
+from sqlalchemy import func, select, update
 
 import roadload
 from roadload_service.campaigns import service
@@ -235,6 +236,95 @@ def test_redelivered_chunks_are_stored_once_and_aggregation_is_idempotent(setup:
     assert chunk_rows(setup, campaign.id) == 4
     assert status(setup, campaign.id)["status"] == "succeeded"
     assert_matches_reference(setup, campaign.id)
+
+
+def _set_task(setup: Setup, campaign_id: int, index: int, **values: Any) -> None:
+    with setup.sessions() as session:
+        session.execute(
+            update(CampaignTask)
+            .where(
+                CampaignTask.campaign_id == campaign_id,
+                CampaignTask.kind == "chunk",
+                CampaignTask.chunk_index == index,
+            )
+            .values(**values)
+        )
+        session.commit()
+
+
+def _attempts(setup: Setup, campaign_id: int, index: int) -> int:
+    with setup.sessions() as session:
+        return int(
+            session.scalar(
+                select(CampaignTask.attempts).where(
+                    CampaignTask.campaign_id == campaign_id,
+                    CampaignTask.kind == "chunk",
+                    CampaignTask.chunk_index == index,
+                )
+            )
+            or 0
+        )
+
+
+def test_a_duplicate_message_of_a_live_attempt_is_dropped_uncounted(setup: Setup) -> None:
+    lost = setup.with_broker("lost")
+    campaign = create(setup, lost)
+    now = datetime.now(UTC)
+    # Chunk 0 is being run by message "first" (it beats), as far as the database knows.
+    _set_task(
+        setup,
+        campaign.id,
+        0,
+        attempts=1,
+        started_at=now,
+        heartbeat_at=now,
+        attempt_delivery_id="first",
+    )
+    for duplicate in ("second", "third", "fourth"):  # re-sent by a reaper, say
+        service.run_chunk(setup.sessions, lost, campaign.id, 0, delivery_id=duplicate)
+    assert _attempts(setup, campaign.id, 0) == 1 and chunk_rows(setup, campaign.id) == 0
+    assert status(setup, campaign.id)["status"] != "failed"
+    # The same message delivered again means its attempt died (late acknowledgement): run it.
+    service.run_chunk(setup.sessions, lost, campaign.id, 0, delivery_id="first")
+    assert _attempts(setup, campaign.id, 0) == 2 and chunk_rows(setup, campaign.id) == 1
+    # A live attempt's silence past the threshold means it died too: another message runs.
+    old = now - timedelta(hours=1)
+    _set_task(
+        setup,
+        campaign.id,
+        1,
+        attempts=1,
+        started_at=old,
+        heartbeat_at=old,
+        attempt_delivery_id="first",
+    )
+    service.run_chunk(setup.sessions, lost, campaign.id, 1, delivery_id="second")
+    assert _attempts(setup, campaign.id, 1) == 2 and chunk_rows(setup, campaign.id) == 2
+    for i in (2, 3):
+        service.run_chunk(setup.sessions, lost, campaign.id, i, delivery_id="first")
+    service.aggregate(setup.sessions, lost, campaign.id, delivery_id="agg")
+    assert status(setup, campaign.id)["status"] == "succeeded"
+    assert_matches_reference(setup, campaign.id)
+
+
+def test_reaper_leaves_queued_chunks_alone_while_the_workers_are_busy(setup: Setup) -> None:
+    lost = setup.with_broker("lost")
+    campaign = create(setup, lost)
+    now = datetime.now(UTC)
+    long_ago = now - timedelta(hours=1)
+    for i in range(4):  # every chunk sent an hour ago
+        _set_task(setup, campaign.id, i, sent_at=long_ago)
+    # Chunk 0 started and beats: the workers are busy, chunks 1-3 are waiting their turn.
+    _set_task(setup, campaign.id, 0, attempts=1, started_at=now, heartbeat_at=now)
+    report = service.reap(setup.sessions, setup.settings, stale_after_s=60.0)
+    assert report["chunks_sent"] == 0, report
+    # Once nothing has beaten for the threshold, the started chunk and the queued ones are lost.
+    _set_task(setup, campaign.id, 0, heartbeat_at=long_ago)
+    report = service.reap(setup.sessions, setup.settings, stale_after_s=60.0)
+    assert report["chunks_sent"] == 4, report
+    assert _attempts(setup, campaign.id, 0) == 1  # sending counts no attempt
+    with setup.sessions() as session:
+        service.cancel_campaign(session, setup.settings, campaign.id)
 
 
 # -- the reaper -----------------------------------------------------------------------------

@@ -24,7 +24,6 @@ from typing import Any
 
 import pytest
 from sqlalchemy import select
-from sqlalchemy.exc import OperationalError
 
 import roadload
 from roadload_service.campaigns import service
@@ -212,25 +211,10 @@ def assert_completed_once(setup: Setup, settings: Settings, campaign_id: int) ->
     assert sorted(chunk_indices(setup, campaign_id)) == sorted(rows)
 
 
-def cancel(setup: Setup, settings: Settings, campaign_id: int) -> int:
-    """Cancel, retrying a refusal for a busy database; return the number of refusals.
-
-    `service.cancel_campaign` reads the campaign and job, then writes, in one SQLite
-    transaction without `_transaction`'s retry: when a worker commits a heartbeat in between,
-    SQLite refuses the write at once ("database is locked", SQLITE_BUSY_SNAPSHOT; the busy
-    timeout does not apply). A service bug, reported; retried here so the test measures the
-    cancellation itself.
-    """
-    for refusals in range(20):
-        try:
-            with setup.sessions() as session:
-                service.cancel_campaign(session, settings, campaign_id)
-            return refusals
-        except OperationalError as exc:
-            if "locked" not in str(exc):
-                raise
-            time.sleep(0.02)
-    raise AssertionError(f"campaign {campaign_id}: cancel refused 20 times (database is locked)")
+def cancel(setup: Setup, settings: Settings, campaign_id: int) -> None:
+    """Cancel once, as the API does; no retry (a busy-database refusal is a service bug)."""
+    with setup.sessions() as session:
+        service.cancel_campaign(session, settings, campaign_id)
 
 
 @pytest.fixture
@@ -480,7 +464,7 @@ def test_cancel_mid_run_stops_within_one_chunk(
     )
     before = set(chunk_indices(setup, campaign.id))
     running = running_chunks(setup, campaign.id)
-    busy = cancel(setup, settings, campaign.id)
+    cancel(setup, settings, campaign.id)
     t0 = time.monotonic()
     st = wait_for(setup, campaign.id, timeout_s=10, workers=(worker,))
     stopped_in = time.monotonic() - t0
@@ -495,6 +479,5 @@ def test_cancel_mid_run_stops_within_one_chunk(
     print(
         f"\n[{setup.name}] cancelled {stopped_in:.2f} s after the request (one chunk: "
         f"{chunk_s:.2f} s); rows {len(before)} before, {len(after)} after, "
-        f"running at the cancel {sorted(running)}, stored after it {sorted(new)}; "
-        f"cancel refused as 'database is locked' {busy} time(s) first"
+        f"running at the cancel {sorted(running)}, stored after it {sorted(new)}"
     )

@@ -10,6 +10,7 @@ import os
 import threading
 from typing import Any
 
+from celery import current_task
 from celery.exceptions import SoftTimeLimitExceeded
 from sqlalchemy import Engine
 from sqlalchemy.orm import Session, sessionmaker
@@ -53,6 +54,13 @@ def reap_now() -> dict[str, int]:
     return service.reap(sessions(), get_settings(), stale_after_s=worker_settings.reaper_stale_s)
 
 
+def _delivery_id() -> str | None:
+    """Return the Celery task id of the message being run (None outside a worker)."""
+    request = getattr(current_task, "request", None)
+    value = getattr(request, "id", None)
+    return str(value) if value is not None else None
+
+
 def _campaign_chunk(campaign_id: int, chunk_index: int) -> None:
     """Simulate and store one chunk of a campaign."""
     try:
@@ -62,6 +70,7 @@ def _campaign_chunk(campaign_id: int, chunk_index: int) -> None:
             campaign_id,
             chunk_index,
             stale_after_s=worker_settings.reaper_stale_s,
+            delivery_id=_delivery_id(),
         )
     except SoftTimeLimitExceeded:
         # A chunk too large for the limit would time out on every attempt: fail it now.
@@ -77,7 +86,11 @@ def _campaign_aggregate(campaign_id: int) -> None:
     """Merge a campaign's chunks into its result."""
     try:
         service.aggregate(
-            sessions(), get_settings(), campaign_id, stale_after_s=worker_settings.reaper_stale_s
+            sessions(),
+            get_settings(),
+            campaign_id,
+            stale_after_s=worker_settings.reaper_stale_s,
+            delivery_id=_delivery_id(),
         )
     except SoftTimeLimitExceeded:
         service.fail_campaign(

@@ -154,6 +154,9 @@ class CampaignTask(Base):
     # Fraction of the task done by its current attempt, for the campaign's progress.
     progress: Mapped[float] = mapped_column(default=0.0)
     celery_task_id: Mapped[str | None] = mapped_column(String(64))
+    # The message (Celery task id) whose delivery runs the current attempt: another message of
+    # the same task arriving while that attempt is alive is a duplicate, not a new attempt.
+    attempt_delivery_id: Mapped[str | None] = mapped_column(String(64))
     sent_at: Mapped[datetime | None]
     started_at: Mapped[datetime | None]
     heartbeat_at: Mapped[datetime | None]

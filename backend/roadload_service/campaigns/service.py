@@ -34,7 +34,7 @@ from dataclasses import dataclass
 from typing import Any, TypeVar
 
 from kombu.exceptions import KombuError
-from sqlalchemy import select, update
+from sqlalchemy import func, select, update
 from sqlalchemy.exc import IntegrityError, OperationalError
 from sqlalchemy.orm import Session, sessionmaker
 
@@ -709,11 +709,17 @@ def _start_attempt(
     campaign_id: int,
     kind: CampaignTaskKind,
     index: int,
+    *,
+    delivery_id: str | None,
+    stale_after_s: float,
 ) -> _Start | None:
     """Count an attempt of one task and mark the job running; None when there is nothing to do.
 
-    Nothing to do: the campaign is gone or finished, the chunk is stored (a redelivery), or the
-    job was cancelled (then it is marked cancelled) or is over its attempt limit (then failed).
+    Nothing to do: the campaign is gone or finished, the chunk is stored (a redelivery), another
+    message of this task is running it right now (a duplicate: the reaper re-sent a message
+    that was only slow), or the job was cancelled (then it is marked cancelled) or is over its
+    attempt limit (then failed). ``delivery_id`` is the Celery task id of this message (None
+    for a direct call, which counts as a message of its own).
     """
     campaign = session.get(Campaign, campaign_id)
     if campaign is None or campaign.job_id is None:
@@ -728,11 +734,30 @@ def _start_attempt(
     if job.cancel_requested:
         jobs.mark_cancelled(session, job.id)
         return None
+    now = utcnow()
+    running_elsewhere = (
+        task.started_at is not None
+        and (delivery_id is None or task.attempt_delivery_id != delivery_id)
+        and not jobs.is_stale(task.heartbeat_at, now, stale_after_s)
+    )
+    if running_elsewhere:
+        # The live attempt stores the result; running a second copy would double the work
+        # and, counted, could exhaust the attempt limit of a healthy task. The same message
+        # delivered again, by contrast, means its previous attempt died (late acknowledgement).
+        log.info(
+            "campaign %s %s %s: attempt of message %s is alive; duplicate %s dropped",
+            campaign_id,
+            kind.value,
+            index,
+            task.attempt_delivery_id,
+            delivery_id,
+        )
+        return None
     if task.attempts >= job.max_attempts:
         jobs.mark_failed(session, job.id, _exhausted(task))
         return None
-    now = utcnow()
     task.attempts += 1
+    task.attempt_delivery_id = delivery_id
     task.started_at = now
     task.heartbeat_at = now
     task.progress = 0.0
@@ -754,6 +779,7 @@ def run_chunk(
     chunk_index: int,
     *,
     stale_after_s: float = DEFAULT_STALE_AFTER_S,
+    delivery_id: str | None = None,
 ) -> None:
     """Simulate one chunk of a campaign and store it once (the body of the chunk task).
 
@@ -767,17 +793,29 @@ def run_chunk(
         The chunk to run.
     stale_after_s : float
         The reaper's threshold; heartbeats are written several times within it.
+    delivery_id : str, optional
+        The Celery task id of the message being run (None: a call of its own).
 
     Notes
     -----
-    Safe to call any number of times for the same chunk: a stored chunk is skipped; two
-    deliveries running at once write identical files and only one row (the unique key), the
-    loser's ``IntegrityError`` meaning "already done". A cancelled job raises nothing: the
+    Safe to call any number of times for the same chunk: a stored chunk is skipped, and a
+    message arriving while another message's attempt of the chunk is alive is dropped without
+    counting an attempt. Should two attempts still overlap (the first judged dead too early),
+    they write identical files and only one row (the unique key), the loser's
+    ``IntegrityError`` meaning "already done". A cancelled job raises nothing: the
     job is marked cancelled and the chunk is not stored.
     """
     start = _transaction(
         session_factory,
-        lambda s: _start_attempt(s, settings, campaign_id, CampaignTaskKind.CHUNK, chunk_index),
+        lambda s: _start_attempt(
+            s,
+            settings,
+            campaign_id,
+            CampaignTaskKind.CHUNK,
+            chunk_index,
+            delivery_id=delivery_id,
+            stale_after_s=stale_after_s,
+        ),
     )
     if start is None:
         _maybe_enqueue_aggregate(session_factory, settings, campaign_id)
@@ -994,6 +1032,7 @@ def aggregate(
     campaign_id: int,
     *,
     stale_after_s: float = DEFAULT_STALE_AFTER_S,
+    delivery_id: str | None = None,
 ) -> None:
     """Merge a campaign's chunks into its result.json and mark the job succeeded.
 
@@ -1005,7 +1044,15 @@ def aggregate(
     """
     start = _transaction(
         session_factory,
-        lambda s: _start_attempt(s, settings, campaign_id, CampaignTaskKind.AGGREGATE, 0),
+        lambda s: _start_attempt(
+            s,
+            settings,
+            campaign_id,
+            CampaignTaskKind.AGGREGATE,
+            0,
+            delivery_id=delivery_id,
+            stale_after_s=stale_after_s,
+        ),
     )
     if start is None:
         return
@@ -1057,7 +1104,9 @@ def _forget_chunks(session_factory: SessionFactory, campaign_id: int, indices: l
                 (CampaignTask.kind == CampaignTaskKind.AGGREGATE.value)
                 | CampaignTask.chunk_index.in_(indices),
             )
-            .values(sent_at=None, progress=0.0)
+            # No attempt of these is running any more: a new message must not be taken for a
+            # duplicate of the one that just ended.
+            .values(sent_at=None, progress=0.0, started_at=None, attempt_delivery_id=None)
             .execution_options(synchronize_session=False)
         )
 
@@ -1088,12 +1137,14 @@ def _exhausted(task: CampaignTask) -> str:
 
 
 def _reap_campaign(
-    session: Session, campaign: Campaign, job: Job, stale_after_s: float
+    session: Session, campaign: Campaign, job: Job, stale_after_s: float, queue_moving: bool
 ) -> tuple[list[tuple[CampaignTaskKind, int]], str | None]:
     """Decide what to do with one active campaign.
 
     Returns the tasks to send (already claimed: ``sent_at`` set) and the terminal status the
-    job was moved to ("failed", "cancelled") or None.
+    job was moved to ("failed", "cancelled") or None. ``queue_moving``: some task of an active
+    job has beaten within ``stale_after_s``, i.e. the workers are busy, so a message sent but not
+    started is waiting its turn rather than lost.
     """
     now = utcnow()
     tasks = list(
@@ -1116,8 +1167,14 @@ def _reap_campaign(
         if task.sent_at is None:
             if (now - job.created_at).total_seconds() < grace:
                 continue  # its creator is probably sending it right now
-        elif not jobs.is_stale(_last_sign(task), now, stale_after_s):
-            continue  # alive, or sent recently and waiting in the queue
+        elif task.started_at is not None and task.started_at >= task.sent_at:
+            # Started since it was last sent: alive as long as it beats.
+            if not jobs.is_stale(task.heartbeat_at, now, stale_after_s):
+                continue
+        elif queue_moving or not jobs.is_stale(task.sent_at, now, stale_after_s):
+            # Sent and not started: waiting behind other tasks while the workers are busy
+            # (however long that takes); lost only if they idle past the threshold.
+            continue
         if task.attempts >= job.max_attempts:
             jobs.mark_failed(session, job.id, _exhausted(task))
             return [], JobStatus.FAILED.value
@@ -1170,6 +1227,12 @@ def reap(
     """
     report = {"campaigns": 0, "chunks_sent": 0, "aggregations_sent": 0, "failed": 0, "cancelled": 0}
     with session_factory() as session:
+        last_beat = session.scalar(
+            select(func.max(CampaignTask.heartbeat_at))
+            .join(Campaign, Campaign.id == CampaignTask.campaign_id)
+            .join(Job, Job.id == Campaign.job_id)
+            .where(Job.status.in_(jobs.ACTIVE))
+        )
         ids = list(
             session.scalars(
                 select(Campaign.id)
@@ -1178,6 +1241,7 @@ def reap(
                 .order_by(Campaign.id)
             )
         )
+    queue_moving = not jobs.is_stale(last_beat, utcnow(), stale_after_s)
     for campaign_id in ids:
 
         def work(
@@ -1187,7 +1251,7 @@ def reap(
             job = session.get(Job, campaign.job_id) if campaign and campaign.job_id else None
             if campaign is None or job is None or job.status in jobs.TERMINAL:
                 return [], None
-            return _reap_campaign(session, campaign, job, stale_after_s)
+            return _reap_campaign(session, campaign, job, stale_after_s, queue_moving)
 
         try:
             to_send, outcome = _transaction(session_factory, work)
