@@ -43,6 +43,8 @@ ROLE_TABLE: dict[str, int] = {
     f"GET {V1}/api-keys/{{key_id}}": VIEWER,
     f"DELETE {V1}/api-keys/{{key_id}}": VIEWER,
     f"GET {V1}/audit": ADMIN,
+    f"GET {V1}/jobs": ADMIN,
+    f"GET {V1}/jobs/{{job_id}}": ADMIN,
     f"GET {V1}/regions": VIEWER,
     f"POST {V1}/regions": ADMIN,
     f"GET {V1}/regions/{{region_id}}": VIEWER,
