@@ -47,6 +47,10 @@ class WorkerSettings(BaseSettings):
     embedded_nice : int
         CPU niceness added to a worker on the embedded (SQLite) broker, so the API and
         dashboard on the same machine stay responsive while a campaign runs.
+    embedded_poll_interval_s : float
+        How often a worker on the embedded broker looks for a message when its queue was
+        empty, s. Every chunk hand-off waits up to this long; each look is one short
+        transaction on the broker's SQLite file.
     """
 
     model_config = SettingsConfigDict(env_prefix="ROADLOAD_", extra="ignore")
@@ -56,6 +60,7 @@ class WorkerSettings(BaseSettings):
     reaper_interval_s: float = Field(default=60.0, ge=0)
     reaper_stale_s: float = Field(default=120.0, gt=0)
     embedded_nice: int = Field(default=5, ge=0, le=19)
+    embedded_poll_interval_s: float = Field(default=0.05, gt=0, le=10)
 
 
 worker_settings = WorkerSettings()
@@ -95,11 +100,12 @@ celery_app.conf.update(
 
 if _embedded:
     # kombu's SQL transport polls its table, by default every second, which adds up to a
-    # second to every hand-off (chunk → aggregation). Its transport options go to
+    # second to every hand-off (chunk → chunk, chunk → aggregation): measured, 0.2 s cost
+    # about 180 ms per chunk and 0.02 s about 60 ms. Its transport options go to
     # create_engine, so the interval cannot travel there: set it on the transport class.
     from kombu.transport import sqlalchemy as _kombu_sql
 
-    _kombu_sql.Transport.polling_interval = 0.2
+    _kombu_sql.Transport.polling_interval = worker_settings.embedded_poll_interval_s
 
 
 # -- process hooks ------------------------------------------------------------------------------
