@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Any
+from typing import Annotated
 
 from fastapi import APIRouter, Query
-from sqlalchemy import Select, func, select
+from sqlalchemy import ColumnElement, Select, func, select
 
 from roadload_service.api.deps import Admin, PageDep, SessionDep, paginated
 from roadload_service.api.errors import ProblemError
@@ -21,7 +21,7 @@ def _out(job: Job, campaign_id: int | None) -> JobOut:
     return JobOut(campaign_id=campaign_id, **fields)
 
 
-def _with_campaign() -> Select[Any]:
+def _with_campaign() -> Select[Job, int]:
     # One query for the page: the campaign id comes with each job instead of a lookup per row.
     return select(Job, Campaign.id).outerjoin(Campaign, Campaign.job_id == Job.id)
 
@@ -40,7 +40,7 @@ def list_jobs(
     owner_id: Annotated[int | None, Query()] = None,
 ) -> dict[str, object]:
     """Return a page of matching jobs."""
-    conditions = []
+    conditions: list[ColumnElement[bool]] = []
     if status:
         conditions.append(Job.status.in_([s.value for s in status]))
     if kind is not None:
