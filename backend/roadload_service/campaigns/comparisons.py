@@ -140,6 +140,18 @@ def get_comparison(session: Session, comparison_id: int) -> ComparisonRow:
     return row
 
 
+def delete_comparison(session: Session, comparison_id: int) -> None:
+    """Delete comparison ``comparison_id`` (its campaigns stay).
+
+    Raises
+    ------
+    CampaignNotFoundError
+        No such comparison.
+    """
+    session.delete(get_comparison(session, comparison_id))
+    session.commit()
+
+
 def list_comparisons(
     session: Session, *, limit: int, offset: int, owner_id: int | None = None
 ) -> tuple[list[ComparisonRow], int]:

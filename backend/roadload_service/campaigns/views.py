@@ -539,6 +539,20 @@ def get_comparison(comparison_id: int, principal: Reader, session: SessionDep) -
         return ComparisonOut.model_validate(comparisons.get_comparison(session, comparison_id))
 
 
+@router.delete(
+    "/comparisons/{comparison_id}",
+    status_code=204,
+    summary="Delete a comparison; its campaigns stay (owner or admin).",
+)
+def delete_comparison(comparison_id: int, principal: Writer, session: SessionDep) -> Response:
+    """Delete comparison ``comparison_id``."""
+    with _service_errors():
+        row = comparisons.get_comparison(session, comparison_id)
+        owned_or_admin(principal, row.owner_id)
+        comparisons.delete_comparison(session, comparison_id)
+    return Response(status_code=204)
+
+
 @router.get(
     "/comparisons/{comparison_id}/plots/quantile",
     response_model=Figure,

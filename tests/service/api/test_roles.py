@@ -85,6 +85,7 @@ ROLE_TABLE: dict[str, int] = {
     f"POST {V1}/comparisons": ENGINEER,
     f"GET {V1}/comparisons": VIEWER,
     f"GET {V1}/comparisons/{{comparison_id}}": VIEWER,
+    f"DELETE {V1}/comparisons/{{comparison_id}}": ENGINEER,
     f"GET {V1}/comparisons/{{comparison_id}}/plots/life": VIEWER,
     f"GET {V1}/comparisons/{{comparison_id}}/plots/quantile": VIEWER,
 }

@@ -162,6 +162,14 @@ def test_comparison_of_regions_and_a_stiffer_tyre(
     assert response.status_code == 201
     assert response.json()["campaign_ids"] == [a["id"], b["id"]]
 
+    # Deleted by its owner (a viewer may not); the campaigns stay.
+    url = f"{API}/comparisons/{response.json()['id']}"
+    assert_problem(client.delete(url, headers=viewer.headers), 403)
+    assert client.delete(url, headers=engineer.headers).status_code == 204
+    assert_problem(client.get(url, headers=viewer.headers), 404, "no comparison")
+    assert_problem(client.delete(url, headers=engineer.headers), 404, "no comparison")
+    assert client.get(f"{API}/campaigns/{b['id']}", headers=viewer.headers).status_code == 200
+
 
 def test_comparison_refusals(
     client: StrictClient, engineer: Actor, viewer: Actor, run_inline: Callable[[int], None]
