@@ -36,6 +36,7 @@ from roadload_service.campaigns.service import (
     CampaignNotFoundError,
     CampaignStateError,
     campaign_status,
+    campaign_statuses,
 )
 from roadload_service.campaigns.storage import campaign_dir
 from roadload_service.datasets.models import DatasetVersion, Region
@@ -66,10 +67,15 @@ def get_campaign(session: Session, campaign_id: int) -> Campaign:
 
 def describe(session: Session, campaign: Campaign) -> dict[str, Any]:
     """Return a campaign's inputs and status, the members of ``CampaignOut``."""
-    status = campaign_status(session, campaign.id)
     version = session.get(DatasetVersion, campaign.dataset_version_id)
     if version is None:  # RESTRICT forbids it; a readable error beats an AttributeError
         raise CampaignStateError(f"campaign {campaign.id}: its dataset version is gone")
+    return _describe(campaign, version, version.region, campaign_status(session, campaign.id))
+
+
+def _describe(
+    campaign: Campaign, version: DatasetVersion, region: Region, status: dict[str, Any]
+) -> dict[str, Any]:
     return {
         "id": campaign.id,
         "name": campaign.name,
@@ -81,7 +87,7 @@ def describe(session: Session, campaign: Campaign) -> dict[str, Any]:
         "cancel_requested": status["cancel_requested"],
         "chunks_done": status["chunks_done"],
         "chunks_total": status["chunks_total"],
-        "region": version.region.name,
+        "region": region.name,
         "region_id": version.region_id,
         "dataset_version_id": version.id,
         "dataset_version_number": version.number,
@@ -106,23 +112,29 @@ def list_campaigns(
     region: str | None = None,
     owner_id: int | None = None,
 ) -> tuple[list[dict[str, Any]], int]:
-    """Return a page of campaigns (newest first) as `describe` dicts, and the total count."""
-    query = select(Campaign).join(Job, Job.id == Campaign.job_id)
+    """Return a page of campaigns (newest first) as `describe` dicts, and the total count.
+
+    Four queries whatever the page size: the count, the page with its jobs, versions and
+    regions, and the chunk states behind the progress (`service.campaign_statuses`).
+    """
+    query = (
+        select(Campaign, Job, DatasetVersion, Region)
+        .join(Job, Job.id == Campaign.job_id)
+        .join(DatasetVersion, DatasetVersion.id == Campaign.dataset_version_id)
+        .join(Region, Region.id == DatasetVersion.region_id)
+    )
     if status is not None:
         query = query.where(Job.status == status)
     if owner_id is not None:
         query = query.where(Campaign.owner_id == owner_id)
     if region is not None:
-        query = (
-            query.join(DatasetVersion, DatasetVersion.id == Campaign.dataset_version_id)
-            .join(Region, Region.id == DatasetVersion.region_id)
-            .where(Region.name == region)
-        )
+        query = query.where(Region.name == region)
     total = int(session.scalar(select(func.count()).select_from(query.subquery())) or 0)
-    rows = session.scalars(
+    rows = session.execute(
         query.order_by(Campaign.created_at.desc(), Campaign.id.desc()).limit(limit).offset(offset)
-    )
-    return [describe(session, c) for c in rows], total
+    ).all()
+    statuses = campaign_statuses(session, [(c, job) for c, job, _, _ in rows])
+    return [_describe(c, v, r, statuses[c.id]) for c, _, v, r in rows], total
 
 
 def delete_campaign(session: Session, settings: Settings, campaign_id: int) -> None:

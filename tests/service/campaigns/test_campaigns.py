@@ -13,9 +13,13 @@ from typing import Any
 
 import numpy as np
 import pytest
+from fastapi import FastAPI
+from sqlalchemy import Engine, event
 
 import roadload
+from roadload_service.campaigns import service
 from roadload_service.campaigns.schemas import CAMPAIGN_SETTING_NAMES
+from roadload_service.settings import Settings
 from tests.service.api.conftest import Actor, StrictClient, assert_problem
 from tests.service.campaigns.conftest import SMALL
 
@@ -233,6 +237,54 @@ def test_list_and_filters(
     assert_problem(
         client.get(f"{API}/campaigns", params={"status": "done"}, headers=viewer.headers), 422
     )
+
+
+def test_list_items_equal_single_reads_in_a_bounded_number_of_queries(
+    app: FastAPI,
+    client: StrictClient,
+    engine: Engine,
+    settings: Settings,
+    engineer: Actor,
+    viewer: Actor,
+    run_inline: Callable[[int], None],
+) -> None:
+    factory = app.state.sessionmaker
+    done = run_campaign(client, engineer, run_inline)
+    partial = create(client, engineer)  # one of its two chunks stored: progress 0.5
+    service.run_chunk(factory, settings, partial["id"], 0)
+    queued = [create(client, engineer) for _ in range(3)]
+    ids = [c["id"] for c in (*reversed(queued), partial, done)]
+
+    statements: list[str] = []
+
+    def count(*args: Any) -> None:
+        statements.append(str(args[2]))
+
+    def listing(limit: int) -> list[dict[str, Any]]:
+        statements.clear()
+        event.listen(engine, "before_cursor_execute", count)
+        try:
+            page = client.get(
+                f"{API}/campaigns",
+                params={"owner": engineer.id, "limit": limit},
+                headers=viewer.headers,
+            ).json()
+        finally:
+            event.remove(engine, "before_cursor_execute", count)
+        items: list[dict[str, Any]] = page["items"]
+        return items
+
+    items = listing(50)
+    many = len(statements)
+    assert [c["id"] for c in items][: len(ids)] == ids
+    for item in items[: len(ids)]:
+        single = client.get(f"{API}/campaigns/{item['id']}", headers=viewer.headers).json()
+        assert item == {**single, "eta_s": item["eta_s"]}
+    by_id = {c["id"]: c for c in items}
+    assert by_id[partial["id"]]["progress"] == 0.5 and by_id[done["id"]]["progress"] == 1.0
+    # The page costs the same few queries for 1 campaign as for 5 (plus authentication).
+    listing(1)
+    assert many == len(statements) <= 10, statements
 
 
 def test_cancel_delete_and_ownership(
