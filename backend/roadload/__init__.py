@@ -187,3 +187,50 @@ __all__ = [
     "write_opencrg",
     "write_profile_csv",
 ]
+
+# Road estimation from measured responses (METHOD.md §10): readers, channel map, Kalman filter.
+from roadload._estimation import (
+    DistanceMapping,
+    RoadEstimate,
+    SectionStatistics,
+    estimate_road,
+    time_to_distance,
+)
+from roadload._kalman import (
+    KalmanTuning,
+    ObservabilityError,
+    RoadKalmanFilter,
+    augmented_model,
+    check_observability,
+    kalman_filter_reference,
+    steady_state,
+)
+from roadload._measurement import (
+    Channel,
+    ChannelMap,
+    ChannelSpec,
+    Measurement,
+    MeasurementError,
+    read_measurement,
+)
+
+__all__ += [
+    "Channel",
+    "ChannelMap",
+    "ChannelSpec",
+    "DistanceMapping",
+    "KalmanTuning",
+    "Measurement",
+    "MeasurementError",
+    "ObservabilityError",
+    "RoadEstimate",
+    "RoadKalmanFilter",
+    "SectionStatistics",
+    "augmented_model",
+    "check_observability",
+    "estimate_road",
+    "kalman_filter_reference",
+    "read_measurement",
+    "steady_state",
+    "time_to_distance",
+]

@@ -401,6 +401,10 @@ def build_parser() -> argparse.ArgumentParser:
     ident.add_argument("--section-length-m", type=_positive_float, default=200.0, help="[200]")
     ident.set_defaults(func=_cmd_road_identify)
 
+    from roadload_cli.estimate import register as register_estimate
+
+    register_estimate(sub)
+
     # db, admin, backup, restore, api, worker, serve: they import the service only when run.
     from roadload_cli.service_commands import register
 
