@@ -198,6 +198,24 @@ def _cmd_db_seed(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_db_sweep(args: argparse.Namespace) -> int:
+    settings = _settings()
+    try:
+        _require_migrated(settings)
+        from roadload_service.db import create_db_engine, session_factory
+        from roadload_service.sweeper import sweep_orphans
+
+        engine = create_db_engine(settings)
+        try:
+            report = sweep_orphans(session_factory(engine), settings, min_age_s=args.min_age_s)
+        finally:
+            engine.dispose()
+    except _database_errors() as exc:
+        raise CliError(f"sweep failed: {_one_line(exc)}") from None
+    print("removed: " + ", ".join(f"{n} {what}" for what, n in report.items()))
+    return 0
+
+
 # -- admin ------------------------------------------------------------------------------------
 def _read_password(from_stdin: bool) -> tuple[str, bool]:
     """Return (password, generated)."""
@@ -698,6 +716,11 @@ def register(sub: argparse._SubParsersAction[Any]) -> None:
     down.set_defaults(func=_cmd_db_downgrade)
     sd = dsub.add_parser("seed", help="create the first-start data that is missing")
     sd.set_defaults(func=_cmd_db_seed)
+    sw = dsub.add_parser(
+        "sweep", help="delete files no row names (left by crashes), older than --min-age-s"
+    )
+    sw.add_argument("--min-age-s", type=float, default=3600.0, help="[3600]")
+    sw.set_defaults(func=_cmd_db_sweep)
 
     admin = sub.add_parser("admin", help="manage users")
     asub = admin.add_subparsers(dest="action", required=True, parser_class=_Parser)

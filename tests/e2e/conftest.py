@@ -200,12 +200,54 @@ class Stack:
         return httpx.Client(base_url=self.base_url, timeout=30.0)
 
 
-@pytest.fixture(scope="module", params=SETUPS)
-def stack(
-    request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
-) -> Iterator[Stack]:
-    """Migrate and seed one setup, start the API and a concurrency-2 worker; stop them after."""
-    root = tmp_path_factory.mktemp(f"e2e-{request.param}")
+class Launch:
+    """What `launch` started: the stack, and how to tear it down (`close`)."""
+
+    def __init__(self) -> None:
+        self.started: list[Process] = []
+        self.cleanups: list[Callable[[], None]] = []
+        self.stack: Stack | None = None
+
+    def close(self) -> None:
+        # The worker first (it may still write to the database), then the API, then Redis.
+        for proc in reversed(self.started):
+            proc.stop()
+        for cleanup in self.cleanups:
+            cleanup()
+
+
+def api_process(env: dict[str, str], port: int, log: Path) -> Process:
+    """Start ``roadload api`` on ``port`` (not waiting for it)."""
+    return Process([*roadload_exe(), "api", "--host", "127.0.0.1", "--port", str(port)], env, log)
+
+
+def wait_api(api: Process, base_url: str) -> None:
+    """Wait until the API at ``base_url`` answers /healthz (fails if the process died)."""
+
+    def api_up() -> bool:
+        assert api.running(), api.tail()
+        try:
+            return httpx.get(base_url + "/healthz", timeout=2).status_code == 200
+        except httpx.HTTPError:
+            return False
+
+    wait_for("the API's /healthz", api_up, START_TIMEOUT_S)
+
+
+def launch(
+    setup: str,
+    root: Path,
+    launched: Launch,
+    *,
+    api_env: dict[str, str] | None = None,
+    worker_env: dict[str, str] | None = None,
+    concurrency: int = 2,
+) -> Stack:
+    """Migrate and seed ``setup`` under ``root``, start the API and a worker; return the stack.
+
+    Whatever is started is registered on ``launched`` (close it in a ``finally``), also when
+    this raises. ``api_env`` and ``worker_env`` are added to the environment of one process.
+    """
     data = root / "data"
     env = {k: v for k, v in os.environ.items() if k not in ROADLOAD_VARS}
     env.update(
@@ -214,62 +256,57 @@ def stack(
         NUMBA_CACHE_DIR=str(NUMBA_CACHE_DIR),
         PYTHONUNBUFFERED="1",
     )
-    started: list[Process] = []
-    cleanups: list[Callable[[], None]] = []
+    if setup == "embedded":
+        env["ROADLOAD_DATABASE_URL"] = f"sqlite:///{data / 'roadload.db'}"
+        env["ROADLOAD_BROKER_URL"] = f"sqla+sqlite:///{root / 'broker.sqlite'}"
+    else:
+        database = FreshPostgres()
+        launched.cleanups.append(database.drop)
+        redis_server, redis_port = start_redis(root)
+        launched.started.append(redis_server)
+        env["ROADLOAD_DATABASE_URL"] = database.url
+        env["ROADLOAD_BROKER_URL"] = f"redis://127.0.0.1:{redis_port}/0"
+    data.mkdir(parents=True, exist_ok=True)
+
+    done = subprocess.run(
+        [*roadload_exe(), "db", "upgrade", "--seed"],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "admin user created" in done.stdout, done.stdout
+
+    port = free_port()
+    base = f"http://127.0.0.1:{port}"
+    api = api_process({**env, **(api_env or {})}, port, root / "api.log")
+    launched.started.append(api)
+    worker = Process(
+        [*roadload_exe(), "worker", "--concurrency", str(concurrency)],
+        {**env, **(worker_env or {})},
+        root / "worker.log",
+    )
+    launched.started.append(worker)
+
+    def worker_ready() -> bool:
+        assert worker.running(), worker.tail()
+        return " ready." in worker.text()
+
+    wait_api(api, base)
+    wait_for("the worker to be ready", worker_ready, START_TIMEOUT_S)
+    launched.stack = Stack(setup, base, env, api, worker)
+    return launched.stack
+
+
+@pytest.fixture(scope="module", params=SETUPS)
+def stack(
+    request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
+) -> Iterator[Stack]:
+    """Migrate and seed one setup, start the API and a concurrency-2 worker; stop them after."""
+    launched = Launch()
     try:
-        if request.param == "embedded":
-            env["ROADLOAD_DATABASE_URL"] = f"sqlite:///{data / 'roadload.db'}"
-            env["ROADLOAD_BROKER_URL"] = f"sqla+sqlite:///{root / 'broker.sqlite'}"
-        else:
-            database = FreshPostgres()
-            cleanups.append(database.drop)
-            redis_server, redis_port = start_redis(root)
-            started.append(redis_server)
-            env["ROADLOAD_DATABASE_URL"] = database.url
-            env["ROADLOAD_BROKER_URL"] = f"redis://127.0.0.1:{redis_port}/0"
-        data.mkdir(parents=True, exist_ok=True)
-
-        done = subprocess.run(
-            [*roadload_exe(), "db", "upgrade", "--seed"],
-            env=env,
-            capture_output=True,
-            text=True,
-            timeout=120,
-            check=False,
-        )
-        assert done.returncode == 0, done.stdout + done.stderr
-        assert "admin user created" in done.stdout, done.stdout
-
-        port = free_port()
-        api = Process(
-            [*roadload_exe(), "api", "--host", "127.0.0.1", "--port", str(port)],
-            env,
-            root / "api.log",
-        )
-        started.append(api)
-        worker = Process(
-            [*roadload_exe(), "worker", "--concurrency", "2"], env, root / "worker.log"
-        )
-        started.append(worker)
-        base = f"http://127.0.0.1:{port}"
-
-        def api_up() -> bool:
-            assert api.running(), api.tail()
-            try:
-                return httpx.get(base + "/healthz", timeout=2).status_code == 200
-            except httpx.HTTPError:
-                return False
-
-        def worker_ready() -> bool:
-            assert worker.running(), worker.tail()
-            return " ready." in worker.text()
-
-        wait_for("the API's /healthz", api_up, START_TIMEOUT_S)
-        wait_for("the worker to be ready", worker_ready, START_TIMEOUT_S)
-        yield Stack(request.param, base, env, api, worker)
+        yield launch(request.param, tmp_path_factory.mktemp(f"e2e-{request.param}"), launched)
     finally:
-        # The worker first (it may still write to the database), then the API, then Redis.
-        for proc in reversed(started):
-            proc.stop()
-        for cleanup in cleanups:
-            cleanup()
+        launched.close()

@@ -18,6 +18,7 @@ from __future__ import annotations
 import logging
 import os
 import threading
+import time
 from typing import Any
 
 from celery import Celery, signals
@@ -47,6 +48,11 @@ class WorkerSettings(BaseSettings):
     embedded_nice : int
         CPU niceness added to a worker on the embedded (SQLite) broker, so the API and
         dashboard on the same machine stay responsive while a campaign runs.
+    sweep_interval_s : float
+        How often the reaper thread also deletes files no row names (`roadload_service.sweeper`),
+        s; 0 disables it.
+    sweep_min_age_s : float
+        Only such files older than this are deleted, s.
     embedded_poll_interval_s : float
         How often a worker on the embedded broker looks for a message when its queue was
         empty, s. Every chunk hand-off waits up to this long; each look is one short
@@ -61,6 +67,8 @@ class WorkerSettings(BaseSettings):
     reaper_stale_s: float = Field(default=120.0, gt=0)
     embedded_nice: int = Field(default=5, ge=0, le=19)
     embedded_poll_interval_s: float = Field(default=0.05, gt=0, le=10)
+    sweep_interval_s: float = Field(default=600.0, ge=0)
+    sweep_min_age_s: float = Field(default=3600.0, ge=0)
 
 
 worker_settings = WorkerSettings()
@@ -136,11 +144,19 @@ _reaper_stop = threading.Event()
 def _reaper_loop() -> None:
     from roadload_worker import tasks
 
+    last_sweep = float("-inf")
     while not _reaper_stop.is_set():
         try:
             tasks.reap_now()
         except Exception:  # a database hiccup must not kill the reaper for good
             log.exception("reaper run failed")
+        interval = worker_settings.sweep_interval_s
+        if interval > 0 and time.monotonic() - last_sweep >= interval:
+            last_sweep = time.monotonic()
+            try:
+                tasks.sweep_now()
+            except Exception:
+                log.exception("sweeper run failed")
         if _reaper_stop.wait(worker_settings.reaper_interval_s):
             return
 

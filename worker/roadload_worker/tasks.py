@@ -54,6 +54,13 @@ def reap_now() -> dict[str, int]:
     return service.reap(sessions(), get_settings(), stale_after_s=worker_settings.reaper_stale_s)
 
 
+def sweep_now() -> dict[str, int]:
+    """Delete files no row names, older than the worker's threshold."""
+    from roadload_service.sweeper import sweep_orphans
+
+    return sweep_orphans(sessions(), get_settings(), min_age_s=worker_settings.sweep_min_age_s)
+
+
 def _delivery_id() -> str | None:
     """Return the Celery task id of the message being run (None outside a worker)."""
     request = getattr(current_task, "request", None)

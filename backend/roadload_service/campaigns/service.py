@@ -67,6 +67,7 @@ from roadload_service.campaigns.storage import (
 from roadload_service.datasets.models import DatasetVersion, Region
 from roadload_service.datasets.service import NotFoundError, get_version, load_version
 from roadload_service.db import utcnow
+from roadload_service.faults import crash_point
 from roadload_service.jobs import service as jobs
 from roadload_service.jobs.models import Job, JobKind, JobStatus
 from roadload_service.jobs.queue import TASK_AGGREGATE, TASK_CHUNK, send_task
@@ -428,6 +429,7 @@ def _create(
     )
     # Commit before sending: a worker that picks a chunk up must find its rows.
     session.commit()
+    crash_point("campaign.after_commit")
     if enqueue:
         for index in range(len(plan)):
             try:
@@ -1002,6 +1004,7 @@ def _maybe_enqueue_aggregate(
         return bool(getattr(result, "rowcount", 0))
 
     if _transaction(session_factory, claim):
+        crash_point("campaign.before_aggregate_send")
         _send(session_factory, settings, campaign_id, CampaignTaskKind.AGGREGATE, 0)
 
 
@@ -1141,6 +1144,7 @@ def aggregate(
     if len({r.chunk_index for r in rows}) < chunk_count:
         log.warning("campaign %s: aggregation before all chunks were stored", campaign_id)
         return
+    crash_point("campaign.mid_aggregate")
     interval = min(5.0, stale_after_s / 5)
     with _heartbeats(session_factory, start.job_id, start.task_id, interval):
         relpath, unreadable = _build_and_save(settings, campaign_id, start.inputs, rows, overrides)
