@@ -97,27 +97,33 @@ class RegionDataset:
         for road, st in self.road_types.items():
             if road not in ROAD_TYPES:
                 raise DatasetError(f"region {self.name}: unknown road type {road!r}")
-            values = (
-                st.s0_mean,
-                st.s0_std,
-                st.theta_mean,
-                st.theta_std,
-                st.speed_mean_kmh,
-                st.speed_std_kmh,
+            where = f"region {self.name}, road_types.{road}"
+            values = st.to_dict()  # by the file's keys, so a message names what to fix
+            bad = [k for k, v in values.items() if not math.isfinite(v)]
+            if bad:
+                raise DatasetError(f"{where}: {', '.join(bad)} must be finite numbers")
+            bad = [k for k in ("S0_mean", "theta_mean", "speed_mean") if values[k] <= 0]
+            if bad:
+                raise DatasetError(f"{where}: {', '.join(bad)} must be positive")
+            bad = [k for k in ("S0_std", "theta_std", "speed_std") if values[k] < 0]
+            if bad:
+                raise DatasetError(f"{where}: {', '.join(bad)} must be >= 0")
+        unknown = [r for r in self.usage_percent if r not in ROAD_TYPES]
+        if unknown:
+            raise DatasetError(
+                f"region {self.name}: usage_percent has unknown road type {unknown[0]!r}"
             )
-            if not all(math.isfinite(v) for v in values):
-                raise DatasetError(f"region {self.name}, {road}: statistics must be finite")
-            if st.s0_mean <= 0 or st.theta_mean <= 0 or st.speed_mean_kmh <= 0:
-                raise DatasetError(
-                    f"region {self.name}, {road}: S0, theta and speed means must be positive"
-                )
-            if min(st.s0_std, st.theta_std, st.speed_std_kmh) < 0:
-                raise DatasetError(f"region {self.name}, {road}: standard deviations must be >= 0")
         for road in ROAD_TYPES:
             row = self.usage_percent.get(road)
             if row is None or any(p not in row for p in PAYLOADS):
                 raise DatasetError(
                     f"region {self.name}: usage for {road} needs payloads {', '.join(PAYLOADS)}"
+                )
+            unknown = [p for p in row if p not in PAYLOADS]
+            if unknown:
+                raise DatasetError(
+                    f"region {self.name}: usage for {road} has unknown payload {unknown[0]!r} "
+                    f"(payloads are {', '.join(PAYLOADS)})"
                 )
             if any(not math.isfinite(row[p]) or row[p] < 0 for p in PAYLOADS):
                 raise DatasetError(f"region {self.name}: usage for {road} must be >= 0 percent")
@@ -180,7 +186,8 @@ class RegionDataset:
         """
         try:
             road_types = {}
-            for road, st in data["road_types"].items():
+            for road, st in _mapping(data, "road_types", name).items():
+                st = _mapping({road: st}, road, f"{name}, road_types")
                 absent = [k for k in _STAT_KEYS if k not in st]
                 if absent:
                     raise DatasetError(f"region {name}, {road}: missing {', '.join(absent)}")
@@ -193,8 +200,11 @@ class RegionDataset:
                     speed_std_kmh=float(st["speed_std"]),
                 )
             usage = {
-                road: {p: float(v) for p, v in row.items()}
-                for road, row in data["usage_percent"].items()
+                road: {
+                    p: float(v)
+                    for p, v in _mapping({road: row}, road, f"{name}, usage_percent").items()
+                }
+                for road, row in _mapping(data, "usage_percent", name).items()
             }
             surveyed = int(data.get("surveyed_customers", data.get("virtual_customers", 0)))
             rows = data.get("survey_rows")
@@ -213,6 +223,16 @@ class RegionDataset:
             survey_rows=survey,
             source=source,
         )
+
+
+def _mapping(parent: Mapping[str, Any], key: str, where: str) -> Mapping[str, Any]:
+    """Return ``parent[key]`` if it is a mapping; else a `DatasetError` naming it."""
+    value = parent[key]
+    if not isinstance(value, Mapping):
+        raise DatasetError(
+            f"region {where}: {key} must be an object keyed by name, not {type(value).__name__}"
+        )
+    return value
 
 
 @cache

@@ -40,7 +40,8 @@ class CampaignSettingsIn(BaseModel):
     the library's message (the same one the CLI prints).
     """
 
-    model_config = ConfigDict(extra="forbid")
+    # strict: a JSON true is not the seed 1, nor "4" four simulations, nor 2.0 a count.
+    model_config = ConfigDict(extra="forbid", strict=True)
 
     simulations_per_situation: int | None = Field(None, description="N, simulated customers.")
     profile_length_km: float | None = Field(None, description="L, km.")
@@ -90,7 +91,8 @@ class CampaignCreate(CampaignSettingsIn):
 class VariantCreate(BaseModel):
     """Body of ``POST /campaigns/{id}/variants``: what changes; everything else is shared."""
 
-    model_config = ConfigDict(extra="forbid")
+    # strict: a JSON true is not the seed 1, nor "4" four simulations, nor 2.0 a count.
+    model_config = ConfigDict(extra="forbid", strict=True)
 
     vehicle_overrides: dict[str, Any] | None = None
     vehicle_id: int | None = None
@@ -166,7 +168,8 @@ class Figure(BaseModel):
 class ComparisonCreate(BaseModel):
     """Body of ``POST /comparisons``."""
 
-    model_config = ConfigDict(extra="forbid")
+    # strict: a JSON true is not the seed 1, nor "4" four simulations, nor 2.0 a count.
+    model_config = ConfigDict(extra="forbid", strict=True)
 
     campaign_ids: list[int] = Field(min_length=1, max_length=20)
     reference_campaign_id: int
