@@ -34,6 +34,10 @@ from roadload_service.api.models import IdempotencyKey
 HEADER = "Idempotency-Key"
 KEY_TTL = timedelta(hours=24)
 """How long a stored response is replayed; an older key counts as new."""
+ABANDONED_AFTER = timedelta(minutes=10)
+"""A claim without a response older than this belongs to a request that died with its server
+(a view runs seconds, and an upload claims its key only once the body is in)."""
+IN_PROGRESS_RETRY_AFTER_S = 2
 MAX_KEY_LENGTH = 255
 
 
@@ -124,7 +128,22 @@ class Idempotency:
                 title="Idempotency key reused",
             )
         if row.status_code is None:
-            raise ProblemError(409, f"a request with this {HEADER} is in progress; retry later")
+            if row.created_at < datetime.now(UTC) - ABANDONED_AFTER:
+                # Its work may or may not have committed before the server stopped: running it
+                # again could do it twice, so the client is told to look instead.
+                raise ProblemError(
+                    409,
+                    f"the request first sent with this {HEADER} at "
+                    f"{row.created_at.isoformat(timespec='seconds')} never finished (the server "
+                    "stopped); what it did, if anything, is stored: check (e.g. list your "
+                    "objects) before sending it again with a new key",
+                    title="Idempotency key abandoned",
+                )
+            raise ProblemError(
+                409,
+                f"a request with this {HEADER} is in progress; retry later",
+                headers={"Retry-After": str(IN_PROGRESS_RETRY_AFTER_S)},
+            )
         headers = {"Idempotent-Replayed": "true"}
         if row.location:
             headers["Location"] = row.location

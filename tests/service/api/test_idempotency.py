@@ -1,10 +1,11 @@
 from __future__ import annotations
 
 import uuid
+from datetime import UTC, datetime, timedelta
 
 import pytest
 from fastapi import FastAPI
-from sqlalchemy import func, select
+from sqlalchemy import func, select, update
 
 from roadload import reference_document
 from roadload_service.api.errors import ProblemError
@@ -71,6 +72,29 @@ def test_key_in_progress_is_409_and_released_key_is_free(app: FastAPI, admin: Ac
         replay = Idempotency(s4, admin.id, "POST /x", key).begin("fp")
         assert replay is not None and replay.status_code == 201
         assert replay.headers["location"] == "/x/1" and replay.body == b'{"ok":true}'
+
+
+def test_a_claim_whose_request_died_says_so_and_is_not_run_again(
+    app: FastAPI, admin: Actor
+) -> None:
+    factory = app.state.sessionmaker
+    key = uuid.uuid4().hex
+    with factory() as s1, factory() as s2, factory() as s3:
+        assert Idempotency(s1, admin.id, "POST /x", key).begin("fp") is None  # never responds
+        with pytest.raises(ProblemError) as info:
+            Idempotency(s2, admin.id, "POST /x", key).begin("fp")
+        assert info.value.status == 409 and "in progress" in info.value.detail
+        assert info.value.headers == {"Retry-After": "2"}
+        # Eleven minutes later, no response has come: the server that ran it is gone.
+        s3.execute(
+            update(IdempotencyKey)
+            .where(IdempotencyKey.key == key)
+            .values(created_at=datetime.now(UTC) - timedelta(minutes=11))
+        )
+        s3.commit()
+        with pytest.raises(ProblemError) as info:
+            Idempotency(s3, admin.id, "POST /x", key).begin("fp")
+        assert info.value.status == 409 and "never finished" in info.value.detail
 
 
 def test_overlong_key_is_422(client: StrictClient, admin: Actor) -> None:
