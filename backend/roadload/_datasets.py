@@ -99,15 +99,15 @@ class RegionDataset:
                 raise DatasetError(f"region {self.name}: unknown road type {road!r}")
             where = f"region {self.name}, road_types.{road}"
             values = st.to_dict()  # by the file's keys, so a message names what to fix
-            bad = [k for k, v in values.items() if not math.isfinite(v)]
-            if bad:
-                raise DatasetError(f"{where}: {', '.join(bad)} must be finite numbers")
-            bad = [k for k in ("S0_mean", "theta_mean", "speed_mean") if values[k] <= 0]
-            if bad:
-                raise DatasetError(f"{where}: {', '.join(bad)} must be positive")
-            bad = [k for k in ("S0_std", "theta_std", "speed_std") if values[k] < 0]
-            if bad:
-                raise DatasetError(f"{where}: {', '.join(bad)} must be >= 0")
+            wrong = [k for k, v in values.items() if not math.isfinite(v)]
+            if wrong:
+                raise DatasetError(f"{where}: {', '.join(wrong)} must be finite numbers")
+            wrong = [k for k in ("S0_mean", "theta_mean", "speed_mean") if values[k] <= 0]
+            if wrong:
+                raise DatasetError(f"{where}: {', '.join(wrong)} must be positive")
+            wrong = [k for k in ("S0_std", "theta_std", "speed_std") if values[k] < 0]
+            if wrong:
+                raise DatasetError(f"{where}: {', '.join(wrong)} must be >= 0")
         unknown = [r for r in self.usage_percent if r not in ROAD_TYPES]
         if unknown:
             raise DatasetError(
