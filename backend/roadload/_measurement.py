@@ -276,13 +276,13 @@ def _check_time(time_s: FloatArray, what: str) -> bool:
     dup = np.flatnonzero(step == 0.0)
     if dup.size:
         k = int(dup[0])
-        raise _fail(f"{what}: duplicate time {time_s[k]!r} s at samples {k} and {k + 1}")
+        raise _fail(f"{what}: duplicate time {float(time_s[k]):g} s at samples {k} and {k + 1}")
     back = np.flatnonzero(step < 0.0)
     if back.size:
         k = int(back[0])
         raise _fail(
-            f"{what}: time is not increasing (sample {k + 1} at {time_s[k + 1]!r} s "
-            f"comes after {time_s[k]!r} s)"
+            f"{what}: time is not increasing (sample {k + 1} at {float(time_s[k + 1]):g} s "
+            f"comes after {float(time_s[k]):g} s)"
         )
     median = float(np.median(step))
     return bool(np.max(np.abs(step - median)) <= _NOMINAL_RATE_TOLERANCE * median)
@@ -327,7 +327,7 @@ def _read_csv(
         raise _fail("empty file")
     head = data[:_CSV_SNIFF_BYTES]
     if b"\x00" in head or head.startswith(b"MDF "):
-        raise _fail("binary content, not a CSV text file (an MDF4 file needs --format mdf)")
+        raise _fail("binary content, not a CSV text file (an MDF4 file must be read as format mdf)")
     try:
         text = data.decode("utf-8-sig")
     except UnicodeDecodeError:

@@ -119,8 +119,9 @@ def _bad_csv_cases() -> dict[str, tuple[bytes, str]]:
     return {
         "nan": (join(nan), "is NaN"),
         "inf": (join(inf), "is Inf"),
-        "duplicate time": (join(dup), "duplicate time"),
-        "non-monotonic time": (join(back), "not increasing"),
+        # The times as a reader of the file would write them (not a numpy repr).
+        "duplicate time": (join(dup), r"duplicate time \d[\d.e-]* s at samples"),
+        "non-monotonic time": (join(back), r"not increasing \(sample \d+ at \d[\d.e-]* s"),
         "unknown unit": (join(unit), "unknown unit"),
         "empty": (b"", "empty file"),
         "header only": (b"time_s,speed\n", "no data rows"),
