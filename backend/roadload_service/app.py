@@ -19,6 +19,7 @@ from sqlalchemy import Engine
 from roadload_service.api.bodies import BodyLimitMiddleware
 from roadload_service.api.errors import install_problem_handlers
 from roadload_service.api.idempotency import install_idempotency
+from roadload_service.api.limits import install_limits
 from roadload_service.db import create_db_engine, read_only, session_factory
 from roadload_service.settings import Settings, get_settings
 
@@ -114,6 +115,7 @@ def create_app(settings: Settings | None = None, *, engine: Engine | None = None
     app.state.read_sessionmaker = session_factory(read_only(engine))
     install_problem_handlers(app)
     install_idempotency(app)
+    install_limits(app, settings)
     app.include_router(health_router)
     for spec in ROUTERS:
         router = _load_router(spec)

@@ -33,6 +33,16 @@ class Settings(BaseSettings):
         Largest page a list endpoint returns.
     max_virtual_customers, max_simulations_per_situation : int
         Upper bounds of a campaign's size, so one request cannot occupy the workers for days.
+    max_campaign_samples : int
+        Largest campaign accepted at submission, in simulated road samples: simulated
+        customers × situations × profile length ÷ spatial step (422 above it). The default,
+        10¹⁰, is about 30 times the paper's campaign (50 × 15 × 20 km ÷ 0.05 m).
+    max_active_jobs_per_user : int
+        Queued or running jobs a user may have; one more is refused with 429.
+    login_rate_per_minute : int
+        Sign-in attempts per client address and minute (bursts up to as many); 0: no limit.
+    submit_rate_per_minute : int
+        Job submissions per user and minute (bursts up to as many); 0: no limit.
     sqlite_busy_timeout_ms : int
         How long a SQLite connection waits for a lock before failing, ms.
     secret_key : pydantic.SecretStr or None
@@ -54,6 +64,10 @@ class Settings(BaseSettings):
     pagination_max_limit: int = Field(default=500, gt=0)
     max_virtual_customers: int = Field(default=100_000, gt=0)
     max_simulations_per_situation: int = Field(default=1_000, gt=0)
+    max_campaign_samples: int = Field(default=10_000_000_000, gt=0)
+    max_active_jobs_per_user: int = Field(default=25, gt=0)
+    login_rate_per_minute: int = Field(default=100, ge=0)
+    submit_rate_per_minute: int = Field(default=120, ge=0)
     sqlite_busy_timeout_ms: int = Field(default=30_000, ge=0)
     secret_key: SecretStr | None = None
     access_token_minutes: int = Field(default=12 * 60, gt=0)

@@ -30,6 +30,7 @@ from roadload_service.campaigns import service
 from roadload_service.campaigns.models import Campaign, CampaignChunk, CampaignTask
 from roadload_service.jobs.models import Job
 from roadload_service.settings import Settings
+from tests.hardening.figures import record
 from tests.worker.conftest import Setup, Worker, _free_port
 
 SEED = 20261213
@@ -285,6 +286,7 @@ def test_kill_of_the_pool_process_running_a_chunk(
     assert worker.process.poll() is None  # the main process survived and replaced the child
     attempts = {t.chunk_index: t.attempts for t in tasks(setup, campaign.id) if t.kind == "chunk"}
     assert all(attempts[i] >= 2 for i in running), attempts  # the killed chunk ran again
+    record("faults injected and survived", 1, context=f"{setup.name}: pool kill mid-chunk")
     print(
         f"\n[{setup.name}] pool process {victim} killed during chunk(s) {sorted(running)}; "
         f"{st['status']} {time.monotonic() - killed_at:.2f} s later "
@@ -307,16 +309,16 @@ def test_kill_of_the_worker_main_process_then_a_new_worker(
     os.kill(first.process.pid, signal.SIGKILL)
     first.process.wait(timeout=5)
     killed_at = time.monotonic()
-    # What `roadload serve`'s supervisor does: start a new worker on the same broker. One pool
-    # process: the reaper re-sends chunks still queued after ROADLOAD_REAPER_STALE_S, and on a
-    # loaded machine two copies of one chunk running at once in two pool processes each count
-    # an attempt (observed: 3 of the 3 allowed); one process runs the copies one after the
-    # other, the later ones finding the chunk stored.
-    second = worker_factory(settings, concurrency=1, **FAST_REAPER)
+    # What `roadload serve`'s supervisor does: start a new worker on the same broker. Two pool
+    # processes: copies of a chunk the reaper re-sent meanwhile are dropped while its attempt
+    # beats, so they count no attempt: each chunk ran at most twice (the killed attempt and one).
+    second = worker_factory(settings, concurrency=2, **FAST_REAPER)
     st = wait_for(setup, campaign.id, workers=(first, second))
     assert_completed_once(setup, settings, campaign.id)
     orphans = [p for p in pool if Path(f"/proc/{p}").exists() and cpu_ticks(p) >= 0]
     attempts = {t.chunk_index: t.attempts for t in tasks(setup, campaign.id) if t.kind == "chunk"}
+    assert max(attempts.values()) <= 2, attempts
+    record("faults injected and survived", 1, context=f"{setup.name}: worker main process kill")
     print(
         f"\n[{setup.name}] main process killed during chunk(s) {sorted(running)}; "
         f"{st['status']} {time.monotonic() - killed_at:.2f} s later "
@@ -432,6 +434,7 @@ def test_redis_restarted_empty_mid_run(
     assert_completed_once(setup, settings, campaign.id)
     assert worker.process.poll() is None
     attempts = {t.chunk_index: t.attempts for t in tasks(setup, campaign.id) if t.kind == "chunk"}
+    record("faults injected and survived", 1, context=f"{setup.name}: Redis restarted empty")
     print(
         f"\n[{setup.name}] Redis restarted empty; {st['status']} "
         f"{time.monotonic() - restarted_at:.2f} s after the restart; attempts {attempts}"

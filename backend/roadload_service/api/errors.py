@@ -17,6 +17,7 @@ from fastapi.encoders import jsonable_encoder
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from sqlalchemy.exc import OperationalError
+from sqlalchemy.exc import TimeoutError as PoolTimeoutError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 PROBLEM_JSON = "application/problem+json"
@@ -152,6 +153,17 @@ async def _database_unavailable(request: Request, exc: Exception) -> JSONRespons
     return problem_response(503, "the database is unavailable; retry later")
 
 
+async def _overflow(request: Request, exc: Exception) -> JSONResponse:
+    # SQLite stores integers in 64 bits and its driver refuses a larger Python int (an id such
+    # as 2**70 in a path or a body) before any query runs: the number cannot name a stored
+    # row, so it is the request's fault. Any other overflow is a bug of ours.
+    if "SQLite INTEGER" in str(exc):
+        return problem_response(
+            422, "a whole number in the request is outside the stored range -2**63 … 2**63-1"
+        )
+    return await _unexpected_error(request, exc)
+
+
 async def _unexpected_error(request: Request, exc: Exception) -> JSONResponse:
     logger.exception("unhandled error on %s %s", request.method, request.url.path)
     return problem_response(500, "internal server error")
@@ -163,4 +175,7 @@ def install_problem_handlers(app: FastAPI) -> None:
     app.add_exception_handler(StarletteHTTPException, _http_error)
     app.add_exception_handler(RequestValidationError, _request_validation_error)
     app.add_exception_handler(OperationalError, _database_unavailable)
+    # No free connection in the pool within its timeout: the server is saturated, not broken.
+    app.add_exception_handler(PoolTimeoutError, _database_unavailable)
+    app.add_exception_handler(OverflowError, _overflow)
     app.add_exception_handler(Exception, _unexpected_error)

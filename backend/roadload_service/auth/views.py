@@ -19,6 +19,7 @@ from roadload_service.api.deps import (
     SettingsDep,
 )
 from roadload_service.api.errors import ProblemError, validation_errors
+from roadload_service.api.limits import check_login_rate
 from roadload_service.auth import service
 from roadload_service.auth.schemas import MeOut, SessionOut, SignIn, TokenOut, UserOut
 from roadload_service.auth.tokens import create_token, decode_token, new_csrf_token
@@ -37,8 +38,10 @@ def issue_token(
     form: Annotated[OAuth2PasswordRequestForm, Depends()],
     session: SessionDep,
     settings: SettingsDep,
+    request: Request,
 ) -> TokenOut:
     """Return a signed bearer token (HS256, ``sub`` = user id, expiring ``exp``)."""
+    check_login_rate(request)
     user = service.authenticate(session, form.username, form.password)
     if user is None:
         raise ProblemError(401, _BAD_CREDENTIALS, headers={"WWW-Authenticate": "Bearer"})
@@ -95,6 +98,7 @@ async def start_session(
     request: Request, response: Response, session: SessionDep, settings: SettingsDep
 ) -> SessionOut:
     """Verify the credentials, set the session cookie and return the CSRF token."""
+    check_login_rate(request)
     body = await _sign_in_body(request)
     # Password hashing is deliberately slow: keep it off the event loop.
     user = await run_in_threadpool(service.authenticate, session, body.username, body.password)

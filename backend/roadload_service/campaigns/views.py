@@ -30,6 +30,7 @@ from roadload_service.api.deps import (
 )
 from roadload_service.api.errors import ProblemError
 from roadload_service.api.idempotency import IdempotencyDep
+from roadload_service.api.limits import check_submission
 from roadload_service.campaigns import comparisons, plots, results, service
 from roadload_service.campaigns.schemas import (
     CampaignCreate,
@@ -100,6 +101,8 @@ def create_campaign(
     request: Request,
 ) -> Response:
     """Validate, store and enqueue a campaign; 202 with its status and ``Location``."""
+    overrides = body.settings_overrides()
+    check_submission(request, session, settings, principal.user.id, overrides)
     # A region, version or vehicle named in the body that does not exist is a bad request
     # body (422), not a missing resource at this URL.
     with _service_errors(not_found=422):
@@ -113,7 +116,7 @@ def create_campaign(
             vehicle_id=body.vehicle_id,
             vehicle_overrides=body.vehicle_overrides,
             seed=body.seed,
-            settings_overrides=body.settings_overrides(),
+            settings_overrides=overrides,
             chunk_size=body.chunk_size,
             name=body.name,
         )
@@ -202,7 +205,9 @@ def create_variant(
 ) -> Response:
     """Start a variant (common random numbers: the same roads and speeds)."""
     with _service_errors():
-        results.get_campaign(session, campaign_id)
+        parent = results.get_campaign(session, campaign_id)
+    # A variant simulates as much as its parent, under the limits in force now.
+    check_submission(request, session, settings, principal.user.id, dict(parent.settings))
     with _service_errors(not_found=422):  # the parent exists: a missing vehicle is the body's
         campaign = service.create_variant(
             session,

@@ -18,6 +18,7 @@ from sqlalchemy import Engine
 from roadload_service.app import iter_routes
 from roadload_service.auth.models import Role
 from roadload_service.settings import Settings
+from tests.hardening.figures import record
 
 from .conftest import Actor, StrictClient, make_actor
 
@@ -131,7 +132,7 @@ def _callers(
 
 
 def test_routes_enforce_the_table(
-    app: FastAPI, client: StrictClient, engine: Engine, settings: Settings
+    app: FastAPI, client: StrictClient, engine: Engine, settings: Settings, backend: str
 ) -> None:
     callers = _callers(engine, settings, client)
     failures = []
@@ -150,6 +151,7 @@ def test_routes_enforce_the_table(
                     failures.append(f"{route} as {name}: {status}, expected {expected}")
             elif status in (401, 403):
                 failures.append(f"{route} as {name}: {status} {response.text[:120]}")
+    record("role × route cells checked", len(ROLE_TABLE) * len(callers), context=backend)
     assert not failures, "\n".join(failures)
 
 

@@ -1,0 +1,398 @@
+"""Open-loop load on loopback: read latencies with the workers idle and while a campaign runs.
+
+A real ``roadload api`` and ``roadload worker --concurrency 2 --nice 10`` (the embedded
+setup: SQLite app database, SQLite broker, the worker at the lower priority ``roadload serve``
+gives it) serve a fixed mix of dataset, result and plot reads at a fixed
+rate (``ROADLOAD_LOAD_RATE`` requests/s, default 100) for a fixed window
+(``ROADLOAD_LOAD_SECONDS``, default 30): once with the workers idle, once while a campaign
+sized from a measured small one keeps both pool processes busy for longer than the window.
+
+Open loop: request ``i`` is sent at ``t0 + i / rate`` whether or not earlier ones have been
+answered, and its latency is counted from that scheduled moment, so a stalled server shows as
+latency instead of silently lowering the offered rate (coordinated omission). Each request
+has a connection of its own, sent with plain asyncio streams (see `_get`). Between the
+windows the server is given time to drain what an overloaded window left queued.
+
+The test fails on errors only (any non-200 answer, timeout or connection error, in either
+window) and on a busy window whose campaign did not outlast it; the latencies are printed and
+recorded as figures, to be judged against the issue's goals (p95 ≤ 100 ms idle, ≤ 3× that
+busy).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import os
+import subprocess
+import time
+from collections import Counter
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from typing import Any
+
+import httpx
+import pytest
+
+from roadload_cli.service_commands import WORKER_NICE
+from tests.e2e.conftest import (
+    ADMIN_PASSWORD,
+    NUMBA_CACHE_DIR,
+    ROADLOAD_VARS,
+    START_TIMEOUT_S,
+    Process,
+    free_port,
+    roadload_exe,
+    wait_for,
+)
+
+from .figures import record
+
+API = "/api/v1"
+RATE = float(os.environ.get("ROADLOAD_LOAD_RATE", "100"))
+SECONDS = float(os.environ.get("ROADLOAD_LOAD_SECONDS", "30"))
+REQUEST_TIMEOUT_S = 10.0
+SITUATIONS = 15
+# Small enough to finish in seconds, large enough that its time says how fast the workers are.
+PROBE: dict[str, Any] = {
+    "simulations_per_situation": 8,
+    "profile_length_km": 2.0,
+    "virtual_customers": 500,
+    "bootstrap_replicates": 100,
+}
+BUSY_MARGIN = 6.0
+"""The busy campaign is sized for this many times the window (plus start-up) at the probe's
+throughput; it is cancelled when the window ends, so a generous size costs nothing."""
+
+
+@dataclass
+class Window:
+    """What one load window measured."""
+
+    name: str
+    latencies_ms: list[float] = field(default_factory=list)
+    by_path: dict[str, list[float]] = field(default_factory=dict)
+    errors: Counter[str] = field(default_factory=Counter)
+    sent: int = 0
+
+    def quantile(self, q: float) -> float:
+        ordered = sorted(self.latencies_ms)
+        if not ordered:
+            return math.nan
+        return ordered[min(len(ordered) - 1, max(0, math.ceil(q * len(ordered)) - 1))]
+
+    def slowest(self, count: int = 3) -> str:
+        """The paths of the highest p95, to tell which read dominates the tail."""
+        p95 = {
+            path: sorted(values)[max(0, math.ceil(0.95 * len(values)) - 1)]
+            for path, values in self.by_path.items()
+        }
+        worst = sorted(p95.items(), key=lambda item: -item[1])[:count]
+        return ", ".join(f"{path.removeprefix(API)} {ms:.0f} ms" for path, ms in worst)
+
+    def line(self) -> str:
+        return (
+            f"{self.name:>5}: {self.sent} requests, p50 {self.quantile(0.5):.1f} ms, "
+            f"p95 {self.quantile(0.95):.1f} ms, p99 {self.quantile(0.99):.1f} ms, "
+            f"max {max(self.latencies_ms, default=math.nan):.1f} ms, "
+            f"errors {sum(self.errors.values())} {dict(self.errors)}"
+        )
+
+
+@dataclass
+class Service:
+    base_url: str
+    headers: dict[str, str]
+    api: Process
+    worker: Process
+
+    def logs(self) -> str:
+        return f"{self.api.tail()}\n{self.worker.tail()}"
+
+
+@pytest.fixture(scope="module")
+def service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Service]:
+    """The embedded setup as subprocesses, with the rate limits off (one client, one IP)."""
+    root = tmp_path_factory.mktemp("load")
+    data = root / "data"
+    data.mkdir()
+    env = {k: v for k, v in os.environ.items() if k not in ROADLOAD_VARS}
+    env.update(
+        ROADLOAD_DATA_DIR=str(data),
+        ROADLOAD_DATABASE_URL=f"sqlite:///{data / 'roadload.db'}",
+        ROADLOAD_BROKER_URL=f"sqla+sqlite:///{root / 'broker.sqlite'}",
+        ROADLOAD_ADMIN_PASSWORD=ADMIN_PASSWORD,
+        ROADLOAD_LOGIN_RATE_PER_MINUTE="0",
+        ROADLOAD_SUBMIT_RATE_PER_MINUTE="0",
+        NUMBA_CACHE_DIR=str(NUMBA_CACHE_DIR),
+        PYTHONUNBUFFERED="1",
+    )
+    done = subprocess.run(
+        [*roadload_exe(), "db", "upgrade", "--seed"],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert done.returncode == 0, done.stdout + done.stderr
+    port = free_port()
+    base = f"http://127.0.0.1:{port}"
+    started: list[Process] = []
+    try:
+        api = Process(
+            [*roadload_exe(), "api", "--host", "127.0.0.1", "--port", str(port)],
+            env,
+            root / "api.log",
+        )
+        started.append(api)
+        # At the embedded worker's lower CPU priority (what `roadload serve` gives it), so the
+        # API keeps the cores it needs while a campaign runs.
+        worker = Process(
+            [*roadload_exe(), "worker", "--concurrency", "2", "--nice", str(WORKER_NICE)],
+            env,
+            root / "worker.log",
+        )
+        started.append(worker)
+
+        def api_up() -> bool:
+            assert api.running(), api.tail()
+            try:
+                return httpx.get(base + "/healthz", timeout=2).status_code == 200
+            except httpx.HTTPError:
+                return False
+
+        wait_for("the API's /healthz", api_up, START_TIMEOUT_S)
+        wait_for("the worker", lambda: " ready." in worker.text(), START_TIMEOUT_S)
+        form = {"username": "admin", "password": ADMIN_PASSWORD}
+        token = httpx.post(f"{base}{API}/auth/token", data=form, timeout=30)
+        assert token.status_code == 200, token.text
+        headers = {"Authorization": f"Bearer {token.json()['access_token']}"}
+        yield Service(base, headers, api, worker)
+    finally:
+        for proc in reversed(started):
+            proc.stop()
+
+
+SUBMIT_TIMEOUT_S = 120.0
+"""A submission commits its chunk rows and sends each chunk before it answers; on SQLite that
+contends with the workers' commits once the first chunks run."""
+submit_times_s: list[float] = []
+
+
+def _campaign(http: httpx.Client, body: dict[str, Any]) -> int:
+    began = time.monotonic()
+    response = http.post(
+        f"{API}/campaigns", json={"region": "A", "seed": 1, **body}, timeout=SUBMIT_TIMEOUT_S
+    )
+    submit_times_s.append(time.monotonic() - began)
+    assert response.status_code == 202, response.text
+    return int(response.json()["id"])
+
+
+def _status(http: httpx.Client, campaign_id: int) -> dict[str, Any]:
+    response = http.get(f"{API}/campaigns/{campaign_id}")
+    assert response.status_code == 200, response.text
+    body: dict[str, Any] = response.json()
+    return body
+
+
+def _reads(http: httpx.Client, campaign_id: int) -> list[str]:
+    """The mix: a third dataset reads, a third result reads, a third plots."""
+    regions = http.get(f"{API}/regions").json()["items"]
+    region = next(r for r in regions if r["name"] == "A")
+    number = http.get(f"{API}/regions/{region['id']}/versions").json()["items"][0]["number"]
+    version = f"{API}/regions/{region['id']}/versions/{number}"
+    campaign = f"{API}/campaigns/{campaign_id}"
+    paths = [
+        f"{API}/regions",
+        version,
+        f"{version}/export",
+        campaign,
+        f"{campaign}/results",
+        f"{campaign}/simulations?limit=20",
+        f"{campaign}/plots/quantile",
+        f"{campaign}/plots/contributions",
+        f"{campaign}/plots/convergence",
+    ]
+    for path in paths:  # every read works before it is timed
+        response = http.get(path)
+        assert response.status_code == 200, (path, response.status_code, response.text)
+    return paths
+
+
+def _service_times(http: httpx.Client, paths: list[str], repeats: int = 5) -> dict[str, float]:
+    """Median time of each read alone (closed loop, one at a time), ms: the API's capacity."""
+    times = {}
+    for path in paths:
+        samples = []
+        for _ in range(repeats):
+            began = time.perf_counter()
+            http.get(path)
+            samples.append((time.perf_counter() - began) * 1000.0)
+        times[path] = sorted(samples)[repeats // 2]
+    return times
+
+
+async def _get(host: str, port: int, request: bytes) -> int:
+    """Send one prepared request on a connection of its own; return the status code.
+
+    Plain asyncio streams rather than an HTTP client library: the generator must cost far less
+    than the server, and a client's connection pool queueing hundreds of pending requests
+    (httpx's does so at a CPU cost that grows with the queue) would turn a slow server into a
+    slow client and measure the client. ``Connection: close`` makes the server end the
+    response, so reading to EOF takes the whole body.
+    """
+    reader, writer = await asyncio.open_connection(host, port)
+    try:
+        writer.write(request)
+        await writer.drain()
+        status_line = await reader.readline()
+        while await reader.read(1 << 16):
+            pass
+    finally:
+        writer.close()
+    parts = status_line.split()
+    if len(parts) < 2 or not parts[1].isdigit():
+        raise ConnectionError(f"no HTTP status line: {status_line[:80]!r}")
+    return int(parts[1])
+
+
+async def _open_loop(service: Service, paths: list[str], name: str) -> Window:
+    window = Window(name)
+    total = int(RATE * SECONDS)
+    url = httpx.URL(service.base_url)
+    host, port = str(url.host), int(url.port or 80)
+    auth = "".join(f"{k}: {v}\r\n" for k, v in service.headers.items())
+    prepared = {
+        path: (
+            f"GET {path} HTTP/1.1\r\nHost: {host}:{port}\r\n{auth}Connection: close\r\n\r\n"
+        ).encode()
+        for path in paths
+    }
+
+    async def one(path: str, due: float) -> None:
+        try:
+            status = await asyncio.wait_for(_get(host, port, prepared[path]), REQUEST_TIMEOUT_S)
+        except (OSError, TimeoutError) as exc:
+            window.errors[type(exc).__name__] += 1
+            return
+        elapsed_ms = (time.perf_counter() - due) * 1000.0
+        if status != 200:
+            window.errors[f"{status} {path}"] += 1
+        else:
+            window.latencies_ms.append(elapsed_ms)
+            window.by_path.setdefault(path, []).append(elapsed_ms)
+
+    tasks = []
+    start = time.perf_counter() + 0.1
+    for i in range(total):
+        due = start + i / RATE
+        delay = due - time.perf_counter()
+        if delay > 0:
+            await asyncio.sleep(delay)
+        tasks.append(asyncio.create_task(one(paths[i % len(paths)], due)))
+    window.sent = len(tasks)
+    await asyncio.gather(*tasks)
+    return window
+
+
+def _drain(http: httpx.Client, paths: list[str]) -> None:
+    """Wait until a read is quick again: requests the client gave up on may still be queued in
+    the server after an overloaded window, and would be counted against the next one."""
+
+    def quick() -> bool:
+        began = time.perf_counter()
+        try:
+            http.get(paths[0], timeout=REQUEST_TIMEOUT_S)
+        except httpx.HTTPError:
+            return False
+        return time.perf_counter() - began < 0.5
+
+    wait_for("the API to drain its queue", quick, 180, 1.0)
+
+
+def _samples(body: dict[str, Any]) -> float:
+    return float(
+        body["simulations_per_situation"] * SITUATIONS * body["profile_length_km"] * 1000 / 0.05
+    )
+
+
+def test_reads_under_load_idle_and_busy(service: Service) -> None:
+    with httpx.Client(base_url=service.base_url, headers=service.headers, timeout=30) as http:
+        began = time.monotonic()
+        probe = _campaign(http, PROBE)
+        wait_for(
+            "the probe campaign",
+            lambda: _status(http, probe)["status"] in ("succeeded", "failed", "cancelled"),
+            180,
+            0.2,
+        )
+        probe_s = time.monotonic() - began
+        assert _status(http, probe)["status"] == "succeeded", service.logs()
+        paths = _reads(http, probe)
+        alone = _service_times(http, paths)
+
+        idle = asyncio.run(_open_loop(service, paths, "idle"))
+        print(idle.line(), flush=True)
+        _drain(http, paths)
+
+        # The busy campaign: the probe's throughput (an underestimate: the probe is mostly
+        # fixed costs) times BUSY_MARGIN windows, in chunks short enough that the cancel at
+        # the end takes effect within seconds.
+        per_s = _samples(PROBE) / probe_s
+        n = 1000
+        per_km = _samples({"simulations_per_situation": n, "profile_length_km": 1.0})
+        length_km = max(1.0, round(per_s * BUSY_MARGIN * (SECONDS + 10) / per_km, 1))
+        body = {
+            "simulations_per_situation": n,
+            "profile_length_km": length_km,
+            "virtual_customers": 500,
+            "bootstrap_replicates": 100,
+            "chunk_size": 50,
+        }
+        busy_id = _campaign(http, body)
+        wait_for(
+            "the busy campaign to run",
+            lambda: _status(http, busy_id)["status"] == "running",
+            60,
+            0.1,
+        )
+        busy = asyncio.run(_open_loop(service, paths, "busy"))
+        after = _status(http, busy_id)
+        http.post(f"{API}/campaigns/{busy_id}/cancel")
+
+    ratio = busy.quantile(0.95) / idle.quantile(0.95)
+    report = [
+        f"open-loop load: {RATE:g} requests/s for {SECONDS:g} s, {len(paths)} read paths, "
+        f"embedded setup, worker concurrency 2; probe campaign {probe_s:.1f} s; busy "
+        f"campaign N={n}, L={length_km:g} km ({after['status']} at {after['progress']:.0%} "
+        "when the window ended); submissions took "
+        + ", ".join(f"{t:.1f} s" for t in submit_times_s),
+        "alone: " + ", ".join(f"{p.removeprefix(API)} {ms:.1f} ms" for p, ms in alone.items()),
+        f"mean service time alone {sum(alone.values()) / len(alone):.1f} ms: the API's "
+        f"capacity for this mix is about {1000 * len(alone) / sum(alone.values()):.0f} requests/s",
+        idle.line(),
+        f"       slowest p95: {idle.slowest()}",
+        busy.line(),
+        f"       slowest p95: {busy.slowest()}",
+        f"p95 busy / idle: {ratio:.2f}",
+    ]
+    print("\n".join(report))
+    context = f"embedded, {RATE:g}/s × {SECONDS:g} s"
+    for window in (idle, busy):
+        for q in (50, 95, 99):
+            record(
+                f"load p{q} {window.name}",
+                round(window.quantile(q / 100), 1),
+                unit="ms",
+                context=context,
+                combine="max",
+            )
+        record(f"load errors {window.name}", sum(window.errors.values()), context=context)
+    record("load p95 busy / idle", round(ratio, 2), context=context, combine="max")
+
+    assert idle.sent == busy.sent == int(RATE * SECONDS)
+    assert not idle.errors and not busy.errors, "\n".join(report) + "\n" + service.logs()
+    # The busy window must have been busy throughout: the campaign outlasted it.
+    assert after["status"] == "running" and after["progress"] < 1, (after, report)

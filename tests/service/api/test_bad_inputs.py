@@ -1,0 +1,419 @@
+"""Hostile and careless inputs to every JSON and CSV endpoint: the right 4xx, nothing stored.
+
+Each case is one request that must be refused with a given status and a ``detail`` that names
+the problem (a field, a unit, the rule broken). Around each, every table's row count and the
+data directory's file list are compared: a refused request leaves no row and no file. The
+case count goes to the CI figures table ("bad inputs tried and rejected").
+
+Uploads of measurement files have their own bad-file cases (tests/service/estimations); here
+only what does not depend on the file readers.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pytest
+from sqlalchemy import Engine, MetaData, func, select
+
+from roadload import reference_document
+from roadload_service.settings import Settings
+from tests.hardening.figures import record
+
+from .conftest import Actor, StrictClient, assert_problem
+
+V1 = "/api/v1"
+REGION_A = reference_document()["regions"]["A"]
+VEHICLE = {
+    "name": "probe",
+    "sprung_mass_kg": {"0%": 380.0, "50%": 420.0, "100%": 460.0},
+    "unsprung_mass_kg": 40.0,
+    "suspension_stiffness_n_per_m": 22000.0,
+    "suspension_damping_ns_per_m": 1500.0,
+    "tyre_stiffness_n_per_m": 200000.0,
+}
+
+
+def _dataset(**changes: Callable[[dict[str, Any]], None]) -> dict[str, Any]:
+    """Region A's dataset with ``changes`` applied (each mutates a deep copy)."""
+    data = copy.deepcopy(REGION_A)
+    for change in changes.values():
+        change(data)
+    return data
+
+
+def _set(path: str, value: Any) -> Callable[[dict[str, Any]], None]:
+    keys = path.split(".")
+
+    def change(data: dict[str, Any]) -> None:
+        target = data
+        for key in keys[:-1]:
+            target = target[key]
+        target[keys[-1]] = value
+
+    return change
+
+
+def _drop(path: str) -> Callable[[dict[str, Any]], None]:
+    keys = path.split(".")
+
+    def change(data: dict[str, Any]) -> None:
+        target = data
+        for key in keys[:-1]:
+            target = target[key]
+        del target[keys[-1]]
+
+    return change
+
+
+@dataclass
+class Case:
+    """One bad request: where, what, and the refusal expected."""
+
+    name: str
+    method: str
+    path: str
+    status: int
+    detail: str  # a fragment the problem's detail must contain (case-insensitive)
+    json_body: Any = None
+    raw: bytes | None = None
+    content_type: str = "application/json"
+    actor: str = "admin"
+    query: dict[str, Any] = field(default_factory=dict)
+
+
+def _json(value: Any) -> bytes:
+    # allow_nan: the point of some cases is to send NaN/Infinity literals, which are not JSON.
+    return json.dumps(value, allow_nan=True).encode()
+
+
+CASES: list[Case] = [
+    # -- malformed, truncated, empty, wrong type of body ----------------------------------------
+    Case("truncated JSON", "POST", "/vehicles", 422, "json", raw=b'{"name": "x", "sprung'),
+    Case("empty body", "POST", "/vehicles", 422, "body", raw=b""),
+    Case("JSON array for an object", "POST", "/vehicles", 422, "object", raw=b"[1, 2]"),
+    Case("not JSON at all", "POST", "/campaigns", 422, "json", raw=b"region=A&seed=1"),
+    Case("binary body", "POST", "/regions", 422, "json", raw=bytes(range(256)) * 4),
+    Case(
+        "JSON sent as text/plain",
+        "POST",
+        "/vehicles",
+        422,
+        "valid dictionary",
+        raw=_json(VEHICLE),
+        content_type="text/plain",
+    ),
+    # -- NaN / Infinity ------------------------------------------------------------------------
+    Case(
+        "NaN mass",
+        "POST",
+        "/vehicles",
+        422,
+        "unsprung_mass_kg",
+        raw=_json({**VEHICLE, "unsprung_mass_kg": math.nan}),
+    ),
+    Case(
+        "Infinite stiffness",
+        "POST",
+        "/vehicles",
+        422,
+        "tyre_stiffness_n_per_m",
+        raw=_json({**VEHICLE, "tyre_stiffness_n_per_m": math.inf}),
+    ),
+    Case(
+        "NaN profile length",
+        "POST",
+        "/campaigns",
+        422,
+        "profile_length_km",
+        raw=_json({"region": "A", "profile_length_km": math.nan}),
+    ),
+    Case(
+        "NaN S0 in a dataset",
+        "POST",
+        "/regions/{region}/versions",
+        422,
+        "S0_mean",
+        raw=_json(
+            {"reason": "r", "dataset": _dataset(a=_set("road_types.city.S0_mean", math.nan))}
+        ),
+    ),
+    # -- wrong types ---------------------------------------------------------------------------
+    Case(
+        "mass as text",
+        "POST",
+        "/vehicles",
+        422,
+        "unsprung_mass_kg",
+        json_body={**VEHICLE, "unsprung_mass_kg": "forty"},
+    ),
+    Case(
+        "seed as float", "POST", "/campaigns", 422, "seed", json_body={"region": "A", "seed": 1.5}
+    ),
+    Case(
+        "seed as bool", "POST", "/campaigns", 422, "seed", json_body={"region": "A", "seed": True}
+    ),
+    Case(
+        "campaign ids as a string",
+        "POST",
+        "/comparisons",
+        422,
+        "campaign_ids",
+        json_body={"campaign_ids": "1,2", "reference_campaign_id": 1},
+    ),
+    Case(
+        "usage as a list",
+        "POST",
+        "/regions/{region}/versions",
+        422,
+        "usage",
+        json_body={"reason": "r", "dataset": _dataset(a=_set("usage_percent", [1, 2, 3]))},
+    ),
+    # -- out of range --------------------------------------------------------------------------
+    Case(
+        "negative mass",
+        "POST",
+        "/vehicles",
+        422,
+        "unsprung_mass_kg",
+        json_body={**VEHICLE, "unsprung_mass_kg": -40.0},
+    ),
+    Case("negative seed", "POST", "/campaigns", 422, "seed", json_body={"region": "A", "seed": -1}),
+    Case(
+        "design quantile of 1",
+        "POST",
+        "/campaigns",
+        422,
+        "design_quantile",
+        json_body={"region": "A", "design_quantile": 1.0},
+    ),
+    Case(
+        "zero simulations",
+        "POST",
+        "/campaigns",
+        422,
+        "simulations_per_situation",
+        json_body={"region": "A", "simulations_per_situation": 0},
+    ),
+    Case(
+        "speed correlation above 1",
+        "POST",
+        "/campaigns",
+        422,
+        "speed_correlation",
+        json_body={"region": "A", "speed_correlation": 1.5},
+    ),
+    Case(
+        "tyre factor of zero",
+        "POST",
+        "/campaigns",
+        422,
+        "tyre_stiffness_factor",
+        json_body={"region": "A", "vehicle_overrides": {"tyre_stiffness_factor": 0}},
+    ),
+    Case(
+        "usage totalling 90 %",
+        "POST",
+        "/regions/{region}/versions",
+        422,
+        "100",
+        json_body={"reason": "r", "dataset": _dataset(a=_set("usage_percent.city.0%", 10.6))},
+    ),
+    Case(
+        "negative S0 std",
+        "POST",
+        "/regions/{region}/versions",
+        422,
+        "S0_std",
+        json_body={"reason": "r", "dataset": _dataset(a=_set("road_types.city.S0_std", -1e-5))},
+    ),
+    Case(
+        "page limit above the cap",
+        "GET",
+        "/campaigns",
+        422,
+        "limit",
+        query={"limit": 10**6},
+    ),
+    Case("negative offset", "GET", "/vehicles", 422, "offset", query={"offset": -1}),
+    # -- missing or unknown names ----------------------------------------------------------------
+    Case(
+        "missing road type",
+        "POST",
+        "/regions/{region}/versions",
+        422,
+        "off_road",
+        json_body={"reason": "r", "dataset": _dataset(a=_drop("road_types.off_road"))},
+    ),
+    Case(
+        "unknown payload label",
+        "POST",
+        "/regions/{region}/versions",
+        422,
+        "75%",
+        json_body={"reason": "r", "dataset": _dataset(a=_set("usage_percent.city.75%", 1.0))},
+    ),
+    Case(
+        "unknown campaign setting",
+        "POST",
+        "/campaigns",
+        422,
+        "warp_factor",
+        json_body={"region": "A", "warp_factor": 9},
+    ),
+    Case(
+        "unknown vehicle parameter",
+        "POST",
+        "/campaigns",
+        422,
+        "flux_capacitance",
+        json_body={"region": "A", "vehicle_overrides": {"flux_capacitance": 1.21}},
+    ),
+    Case("unknown region", "POST", "/campaigns", 422, "Atlantis", json_body={"region": "Atlantis"}),
+    Case(
+        "unknown criterion",
+        "POST",
+        "/campaigns",
+        422,
+        "criteria",
+        json_body={"region": "A", "criteria": ["steering_wheel_torque"]},
+    ),
+    Case(
+        "unknown role",
+        "POST",
+        "/users",
+        422,
+        "role",
+        json_body={"username": "u1", "password": "p" * 12, "role": "god"},
+    ),
+    Case(
+        "unknown key scope",
+        "POST",
+        "/api-keys",
+        422,
+        "scope",
+        json_body={"name": "k", "scope": "everything"},
+    ),
+    # -- duplicate names -----------------------------------------------------------------------
+    Case(
+        "duplicate region name",
+        "POST",
+        "/regions",
+        409,
+        "A",
+        json_body={"name": "A", "dataset": REGION_A},
+    ),
+    Case(
+        "duplicate user name",
+        "POST",
+        "/users",
+        409,
+        "admin",
+        json_body={"username": "{admin_name}", "password": "p" * 12},
+    ),
+    # -- CSV endpoints -------------------------------------------------------------------------
+    Case(
+        "survey CSV with a missing column",
+        "POST",
+        "/regions/{region}/survey",
+        422,
+        "off_road:100%",
+        raw=b"city:0%,city:50%\n50,50\n",
+        content_type="text/csv",
+        query={"reason": "survey 2026"},
+    ),
+    Case(
+        "survey CSV with a decimal comma",
+        "POST",
+        "/regions/{region}/survey",
+        422,
+        "row 2",
+        raw=(
+            ",".join(f"{r}:{p}" for r in REGION_A["road_types"] for p in ("0%", "50%", "100%"))
+            + "\n"
+            + ";".join(["6,666"] * 15)
+            + "\n"
+        ).encode(),
+        content_type="text/csv",
+        query={"reason": "survey 2026"},
+    ),
+    Case(
+        "binary posing as a version CSV",
+        "POST",
+        "/regions/{region}/versions/import",
+        422,
+        "UTF-8",
+        raw=b"\x89PNG\r\n\x1a\n" + bytes(range(256)),
+        content_type="text/csv",
+        query={"reason": "import", "format": "csv"},
+    ),
+    Case(
+        "empty version CSV",
+        "POST",
+        "/regions/{region}/versions/import",
+        422,
+        "empty CSV",
+        raw=b"",
+        content_type="text/csv",
+        query={"reason": "import", "format": "csv"},
+    ),
+]
+
+
+def _snapshot(engine: Engine, data_dir: Path) -> tuple[dict[str, int], list[str]]:
+    """Row count of every table, and every file under the data directory."""
+    metadata = MetaData()
+    metadata.reflect(engine)
+    with engine.connect() as conn:
+        counts = {
+            name: int(conn.execute(select(func.count()).select_from(table)).scalar_one())
+            for name, table in metadata.tables.items()
+            if name not in ("alembic_version", "idempotency_keys")
+        }
+    files = sorted(str(p.relative_to(data_dir)) for p in data_dir.rglob("*") if p.is_file())
+    return counts, files
+
+
+@pytest.fixture
+def region_id(client: StrictClient, admin: Actor) -> int:
+    regions = client.get(f"{V1}/regions", headers=admin.headers).json()["items"]
+    return int(next(r["id"] for r in regions if r["name"] == "A"))
+
+
+def test_every_bad_input_is_refused_and_stores_nothing(
+    client: StrictClient,
+    admin: Actor,
+    engine: Engine,
+    settings: Settings,
+    region_id: int,
+    backend: str,
+) -> None:
+    failures: list[str] = []
+    for case in CASES:
+        path = V1 + case.path.format(region=region_id)
+        before = _snapshot(engine, settings.data_dir)
+        headers = {**admin.headers, "Content-Type": case.content_type}
+        content = case.raw
+        if content is None and case.json_body is not None:
+            body = json.dumps(case.json_body).replace("{admin_name}", admin.user.username)
+            content = body.encode()
+        response = client.request(
+            case.method, path, content=content, headers=headers, params=case.query
+        )
+        try:
+            problem = assert_problem(response, case.status)
+            detail = str(problem.get("detail", ""))
+            if case.detail.lower() not in detail.lower():
+                failures.append(f"{case.name}: detail {detail!r} lacks {case.detail!r}")
+        except AssertionError as exc:
+            failures.append(f"{case.name}: {exc}")
+        if _snapshot(engine, settings.data_dir) != before:
+            failures.append(f"{case.name}: something was stored")
+    record("bad inputs tried and rejected", len(CASES) - len(failures), context=backend)
+    assert not failures, "\n".join(failures)
