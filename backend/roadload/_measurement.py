@@ -744,8 +744,8 @@ class ChannelMap:
                     raise _fail(f"channel map: role {role!r}: {exc}") from None
                 if dimension != ROLE_DIMENSIONS[role]:
                     raise _fail(
-                        f"channel map: role {role!r} needs a {ROLE_DIMENSIONS[role]}, "
-                        f"unit {spec.unit!r} is a {dimension}"
+                        f"channel map: role {role!r} needs a unit of {ROLE_DIMENSIONS[role]}, "
+                        f"and {spec.unit!r} is a unit of {dimension}"
                     )
             roles[role] = spec
         return cls(types.MappingProxyType(roles))
@@ -809,8 +809,8 @@ class ChannelMap:
             dimension = to_si(spec.unit)[0] if spec.unit is not None else channel.dimension
             if dimension is not None and dimension != ROLE_DIMENSIONS[role]:
                 raise _fail(
-                    f"channel {spec.channel!r} (unit {channel.original_unit!r}) is a "
-                    f"{dimension}; role {role!r} needs a {ROLE_DIMENSIONS[role]}"
+                    f"channel {spec.channel!r} (unit {channel.original_unit!r}) measures "
+                    f"{dimension}; role {role!r} needs {ROLE_DIMENSIONS[role]}"
                 )
 
     def signals(self, measurement: Measurement) -> RoleSignals:

@@ -34,6 +34,7 @@ ROUTERS: list[str] = [
     "roadload_service.measurements.views:router",
     "roadload_service.campaigns.views:router",
     "roadload_service.jobs.views:router",
+    "roadload_service.estimations.views:router",
 ]
 """Routers included under `API_PREFIX`, as ``"module:attribute"``, in this order."""
 

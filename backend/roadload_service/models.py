@@ -22,6 +22,7 @@ from roadload_service.datasets.models import (
     UsageRow,
 )
 from roadload_service.db import Base
+from roadload_service.estimations.models import Estimation
 from roadload_service.jobs.models import Job, JobKind, JobStatus
 from roadload_service.measurements.models import Measurement
 from roadload_service.vehicles.models import Vehicle
@@ -39,6 +40,7 @@ __all__ = [
     "Comparison",
     "DatasetImmutableError",
     "DatasetVersion",
+    "Estimation",
     "IdempotencyKey",
     "Job",
     "JobKind",

@@ -185,11 +185,11 @@ def test_channel_map_roles_units_and_inversion() -> None:
     ("obj", "expected"),
     [
         ({"speed": "nope", "suspension_travel": "travel"}, "missing channel 'nope'"),
-        ({"speed": "travel", "suspension_travel": "travel"}, "needs a velocity"),
+        ({"speed": "travel", "suspension_travel": "travel"}, "needs velocity"),
         ({"suspension_travel": "travel"}, "'speed' is required"),
         ({"speed": "speed_kmh"}, "no response channel"),
         ({"speed": "speed_kmh", "wheel": "travel"}, "unknown role"),
-        ({"speed": {"channel": "speed_kmh", "unit": "mm"}}, "needs a velocity"),
+        ({"speed": {"channel": "speed_kmh", "unit": "mm"}}, "needs a unit of velocity"),
         ({"speed": {"channel": "speed_kmh", "invert": "yes"}}, "true or false"),
     ],
 )

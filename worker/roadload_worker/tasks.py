@@ -6,6 +6,7 @@ and the numbers in `roadload`; a task only adapts Celery to them.
 
 from __future__ import annotations
 
+import logging
 import os
 import threading
 from typing import Any
@@ -17,7 +18,8 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from roadload_service.campaigns import service
 from roadload_service.db import create_db_engine, session_factory
-from roadload_service.jobs.queue import TASK_AGGREGATE, TASK_CHUNK, TASK_REAP
+from roadload_service.estimations import service as estimations
+from roadload_service.jobs.queue import TASK_AGGREGATE, TASK_CHUNK, TASK_ESTIMATION, TASK_REAP
 from roadload_service.settings import get_settings
 from roadload_worker.app import celery_app, worker_settings
 
@@ -50,8 +52,14 @@ def forget_inherited_engine() -> None:
 
 
 def reap_now() -> dict[str, int]:
-    """Run the reaper once with the worker's staleness threshold."""
-    return service.reap(sessions(), get_settings(), stale_after_s=worker_settings.reaper_stale_s)
+    """Run the reapers once (campaigns, then estimations) with the worker's threshold."""
+    stale = worker_settings.reaper_stale_s
+    report = service.reap(sessions(), get_settings(), stale_after_s=stale)
+    try:
+        report.update(estimations.reap(sessions(), get_settings(), stale_after_s=stale))
+    except Exception:  # the estimations' reaper failing must not hide the campaigns' report
+        logging.getLogger(__name__).exception("estimation reaper failed")
+    return report
 
 
 def sweep_now() -> dict[str, int]:
@@ -108,6 +116,26 @@ def _campaign_aggregate(campaign_id: int) -> None:
         )
 
 
+def _estimation_run(estimation_id: int) -> None:
+    """Estimate one measurement's road and store it."""
+    try:
+        estimations.run_estimation(
+            sessions(),
+            get_settings(),
+            estimation_id,
+            stale_after_s=worker_settings.reaper_stale_s,
+            delivery_id=_delivery_id(),
+        )
+    except SoftTimeLimitExceeded:
+        # A recording too long for the limit would time out on every attempt: fail it now.
+        estimations.fail_estimation(
+            sessions(),
+            estimation_id,
+            f"the estimation exceeded the time limit of "
+            f"{worker_settings.task_soft_time_limit_s:g} s",
+        )
+
+
 def _jobs_reap() -> dict[str, Any]:
     """Reconcile the database with the broker once (also runs on a timer in every worker)."""
     return reap_now()
@@ -118,3 +146,4 @@ def _jobs_reap() -> dict[str, Any]:
 campaign_chunk = celery_app.task(name=TASK_CHUNK)(_campaign_chunk)
 campaign_aggregate = celery_app.task(name=TASK_AGGREGATE)(_campaign_aggregate)
 jobs_reap = celery_app.task(name=TASK_REAP)(_jobs_reap)
+estimation_run = celery_app.task(name=TASK_ESTIMATION)(_estimation_run)

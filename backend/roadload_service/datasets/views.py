@@ -49,6 +49,7 @@ from roadload_service.datasets.service import (
     diff_versions,
     version_document,
 )
+from roadload_service.estimations.schemas import FromEstimations
 
 router = APIRouter(prefix="/regions", tags=["datasets"])
 
@@ -242,6 +243,48 @@ def create_version(
     return idem.respond(
         201, VersionOut.model_validate(version), _version_location(request, version)
     )
+
+
+@router.post(
+    "/{region_id}/versions/from-estimations",
+    status_code=201,
+    response_model=VersionDetail,
+    summary="Create the region's next version from its accepted road estimations (admin).",
+    description=(
+        "Per road type with accepted estimations, S0, θ and speed mean and std (sample std, "
+        "0 for a single estimation) come from them; the other road types, the usage table "
+        "and the survey are carried over from the latest version. The estimations' ids are "
+        "the version's `source`; 422 when the region has no accepted estimation."
+    ),
+)
+def create_version_from_estimations(
+    region_id: int,
+    body: FromEstimations,
+    principal: Admin,
+    session: SessionDep,
+    settings: SettingsDep,
+    idem: IdempotencyDep,
+    request: Request,
+) -> Response:
+    """Aggregate the accepted evidence into a new immutable version."""
+    # Imported here: the estimations domain depends on datasets, not the other way round.
+    from roadload_service.estimations import service as estimations
+
+    region = _region(session, region_id)
+    try:
+        version, _ = estimations.version_from_estimations(
+            session, settings, region, actor_id=principal.user.id, reason=body.reason
+        )
+    except estimations.EstimationInputError as exc:
+        raise ProblemError(422, str(exc), title="Nothing to build a version from") from exc
+    except VersionConflictError as exc:
+        raise ProblemError(409, f"{exc}; retry") from exc
+    except SurveyFileError as exc:
+        raise _survey_unreadable(exc) from exc
+    detail = VersionDetail(
+        **VersionOut.model_validate(version).model_dump(), dataset=version_document(version)
+    )
+    return idem.respond(201, detail, _version_location(request, version))
 
 
 @router.get(

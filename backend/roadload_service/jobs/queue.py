@@ -20,6 +20,7 @@ in normal operation, it runs on a timer inside each worker)."""
 TASK_CHUNK = "roadload.campaign.chunk"
 TASK_AGGREGATE = "roadload.campaign.aggregate"
 TASK_REAP = "roadload.jobs.reap"
+TASK_ESTIMATION = "roadload.estimation.run"
 
 TASK_ROUTES: dict[str, dict[str, str]] = {"roadload.*": {"queue": QUEUE}}
 """Routes shared by the producer and the worker app, so both agree on the queue."""

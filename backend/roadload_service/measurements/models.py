@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from datetime import datetime
+from typing import Any
 
 from sqlalchemy import BigInteger, CheckConstraint, ForeignKey, Index, String, Text
 from sqlalchemy.orm import Mapped, mapped_column
@@ -37,4 +38,10 @@ class Measurement(Base):
     road_type: Mapped[str | None] = mapped_column(String(16))
     # Free text from the uploader (revision 0004).
     notes: Mapped[str] = mapped_column(Text, default="", server_default="")
+    # Revision 0006: how the file is read (CSV delimiter, decimal mark, sample rate, time
+    # column), what the readers found in it (`roadload.Measurement.summary`) and the role →
+    # channel map. NULL summary: stored before uploads were parsed.
+    read_options: Mapped[dict[str, Any] | None]
+    summary: Mapped[dict[str, Any] | None]
+    channel_map: Mapped[dict[str, Any] | None]
     created_at: Mapped[datetime] = mapped_column(default=utcnow)

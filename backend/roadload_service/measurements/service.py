@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
+from typing import Any
 
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
@@ -42,11 +43,16 @@ def store_measurement(
     region_id: int | None,
     owner_id: int,
     data_dir: Path,
+    summary: dict[str, Any] | None = None,
+    read_options: dict[str, Any] | None = None,
+    channel_map: dict[str, Any] | None = None,
 ) -> Measurement:
     """Move a received upload into place and commit its row.
 
     The file is renamed and fsynced before the row is committed, so a row always names a
     complete file; if the commit fails the file is removed again, so no orphan remains.
+    ``summary``, ``read_options`` and ``channel_map`` are what parsing found and checked
+    (`roadload_service.measurements.parsing`).
     """
     relative = storage.commit_file(upload, data_dir)
     measurement = Measurement(
@@ -59,6 +65,9 @@ def store_measurement(
         region_id=region_id,
         road_type=metadata.road_type,
         notes=metadata.notes,
+        summary=summary,
+        read_options=read_options,
+        channel_map=channel_map,
     )
     try:
         session.add(measurement)
@@ -102,6 +111,24 @@ def get_measurement(session: Session, measurement_id: int) -> Measurement:
     measurement = session.get(Measurement, measurement_id)
     if measurement is None:
         raise NotFoundError(f"no measurement {measurement_id}")
+    return measurement
+
+
+def update_measurement(
+    session: Session, measurement: Measurement, changes: dict[str, Any], *, actor_id: int
+) -> Measurement:
+    """Apply already-checked ``changes`` (column → value) and commit, with an audit entry."""
+    for column, value in changes.items():
+        setattr(measurement, column, value)
+    record(
+        session,
+        actor_id,
+        "measurement.update",
+        "measurement",
+        measurement.id,
+        fields=sorted(changes),
+    )
+    session.commit()
     return measurement
 
 

@@ -1,4 +1,4 @@
-"""Measurement uploads (streamed, capped, hashed), listing and deletion. Parsing comes later."""
+"""Measurement uploads (streamed, capped, hashed, parsed), listing, channel maps, deletion."""
 
 from __future__ import annotations
 
@@ -7,8 +7,10 @@ from typing import Annotated, Any
 
 from fastapi import APIRouter, Query, Request, Response
 from pydantic import ValidationError
+from starlette.concurrency import run_in_threadpool
 from starlette.requests import ClientDisconnect
 
+from roadload import MeasurementError
 from roadload_service.api.bodies import declared_length
 from roadload_service.api.deps import (
     PageDep,
@@ -21,11 +23,12 @@ from roadload_service.api.deps import (
 )
 from roadload_service.api.errors import ProblemError, validation_errors
 from roadload_service.api.idempotency import DeferredIdempotencyDep, fingerprint_of
-from roadload_service.measurements import service, storage
+from roadload_service.measurements import parsing, service, storage
 from roadload_service.measurements.schemas import (
     MeasurementList,
     MeasurementMetadata,
     MeasurementOut,
+    MeasurementPatch,
 )
 
 router = APIRouter(prefix="/measurements", tags=["measurements"])
@@ -59,6 +62,34 @@ def _metadata(fields: dict[str, str]) -> MeasurementMetadata:
         raise ProblemError(422, detail, title="Validation failed", errors=errors) from exc
 
 
+def _unreadable(exc: MeasurementError, filename: str) -> ProblemError:
+    return ProblemError(422, parsing.message(exc, filename), title="Unreadable measurement")
+
+
+async def _parse(
+    upload: storage.StoredUpload, metadata: MeasurementMetadata
+) -> tuple[dict[str, Any], dict[str, Any], dict[str, Any] | None]:
+    """Read the received file; return its summary, read options and checked channel map.
+
+    Runs in a worker thread and before any database work of the request, so no transaction
+    (nor SQLite's write lock) is held while a large file is parsed.
+    """
+    file_format = metadata.format or storage.FORMATS[upload.extension]
+    options = parsing.read_options(metadata)
+    try:
+        measurement = await run_in_threadpool(parsing.read_file, upload.path, file_format, options)
+    except MeasurementError as exc:
+        raise _unreadable(exc, upload.original_filename) from exc
+    summary = measurement.summary()
+    cmap = None
+    if metadata.channel_map is not None:
+        try:
+            cmap = parsing.check_channel_map(metadata.channel_map, summary)
+        except MeasurementError as exc:
+            raise ProblemError(422, str(exc), title="Invalid channel map") from exc
+    return summary, options, cmap
+
+
 @router.post(
     "",
     status_code=201,
@@ -69,7 +100,10 @@ def _metadata(fields: dict[str, str]) -> MeasurementMetadata:
         "`max_upload_bytes` the upload is refused with 413, with or without Content-Length. "
         "Only .csv, .mf4 and .mdf are accepted (422 otherwise). The measurement exists only "
         "once the file is complete and on disk: a failed or aborted upload leaves nothing. "
-        "The file is not parsed yet."
+        "The file is then read with the core readers (CSV options from the metadata): an "
+        "unreadable file, or a `channel_map` that does not fit it, is a 422 naming the "
+        "problem, and nothing is stored. The answer lists the detected channels, their units, "
+        "the sample rate and the duration."
     ),
     openapi_extra={
         "requestBody": {
@@ -104,6 +138,7 @@ async def upload_measurement(
         raise ProblemError(400, "the client disconnected during the upload") from exc
     try:
         metadata = _metadata(upload.fields)
+        summary, options, cmap = await _parse(upload, metadata)
         replay = idem.begin(
             fingerprint_of(upload.sha256, upload.original_filename, metadata.model_dump_json())
         )
@@ -121,6 +156,9 @@ async def upload_measurement(
             region_id=region_id,
             owner_id=principal.user.id,
             data_dir=settings.data_dir,
+            summary=summary,
+            read_options=options,
+            channel_map=cmap,
         )
     except BaseException:
         storage.discard(upload.path)
@@ -154,6 +192,55 @@ def _get(session: SessionDep, measurement_id: int) -> Any:
 def get_measurement(measurement_id: int, principal: Reader, session: SessionDep) -> MeasurementOut:
     """Return measurement ``measurement_id``."""
     return MeasurementOut.model_validate(_get(session, measurement_id))
+
+
+@router.patch(
+    "/{measurement_id}",
+    response_model=MeasurementOut,
+    summary="Set a measurement's channel map, region, road type or notes (owner or admin).",
+    description=(
+        "Only the fields sent change. A `channel_map` is checked against the channels the "
+        "upload's parsing found: a missing channel or one of the wrong kind (e.g. a length "
+        "for the speed role) is a 422 and nothing changes; `null` removes the map (the "
+        "default channel names are then used)."
+    ),
+)
+def update_measurement(
+    measurement_id: int, body: MeasurementPatch, principal: Writer, session: SessionDep
+) -> MeasurementOut:
+    """Check and apply the changes."""
+    measurement = _get(session, measurement_id)
+    owned_or_admin(principal, measurement.owner_id)
+    changes: dict[str, Any] = {}
+    sent = body.model_fields_set
+    if "channel_map" in sent:
+        if body.channel_map is None:
+            changes["channel_map"] = None
+        elif measurement.summary is None:
+            raise ProblemError(
+                422,
+                f"measurement {measurement_id} was stored before uploads were parsed; "
+                "upload it again to give it a channel map",
+            )
+        else:
+            try:
+                changes["channel_map"] = parsing.check_channel_map(
+                    body.channel_map, measurement.summary
+                )
+            except MeasurementError as exc:
+                raise ProblemError(422, str(exc), title="Invalid channel map") from exc
+    if "region" in sent:
+        try:
+            changes["region_id"] = service.resolve_region(session, body.region)
+        except service.NotFoundError as exc:
+            raise ProblemError(422, str(exc).replace("metadata.", "body.")) from exc
+    if "road_type" in sent:
+        changes["road_type"] = body.road_type
+    if "notes" in sent:
+        changes["notes"] = body.notes or ""
+    if changes:
+        service.update_measurement(session, measurement, changes, actor_id=principal.user.id)
+    return MeasurementOut.model_validate(measurement)
 
 
 @router.delete(

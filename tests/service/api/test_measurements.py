@@ -2,11 +2,13 @@ from __future__ import annotations
 
 import asyncio
 import hashlib
+import io
 import json
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 from fastapi import FastAPI
 from sqlalchemy import Engine, func, select
@@ -20,6 +22,26 @@ from .conftest import Actor, StrictClient, assert_problem
 
 BASE = "/api/v1/measurements"
 LIMIT = 4096
+
+
+def _csv(rows: int = 40, size: int | None = None, column: str = "z") -> bytes:
+    """A readable recording (uploads are parsed), padded with a comment line to ``size``."""
+    body = f"t,{column}\n".encode() + b"".join(f"{k / 100:.2f},0.1\n".encode() for k in range(rows))
+    if size is not None:
+        assert size >= len(body) + 2
+        body += b"#" + b"p" * (size - len(body) - 2) + b"\n"
+    return body
+
+
+def _mdf4() -> bytes:
+    from asammdf import MDF, Signal
+
+    mdf = MDF(version="4.10")
+    t = np.arange(0.0, 1.0, 0.01)
+    mdf.append([Signal(np.sin(t), t, name="acc_body", unit="m/s^2")])
+    buf = io.BytesIO()
+    mdf.save(buf)
+    return buf.getvalue()
 
 
 @pytest.fixture(scope="module")
@@ -47,7 +69,7 @@ def _rows(engine: Engine) -> int:
 def _upload(
     client: StrictClient,
     actor: Actor,
-    content: bytes = b"t,z\n0,0.1\n",
+    content: bytes | None = None,
     name: str = "drive.csv",
     metadata: dict[str, Any] | None = None,
     **kwargs: Any,
@@ -55,7 +77,7 @@ def _upload(
     meta = json.dumps(metadata if metadata is not None else {"region": "A", "road_type": "city"})
     return client.post(
         BASE,
-        files={"file": (name, content, "application/octet-stream")},
+        files={"file": (name, _csv() if content is None else content, "application/octet-stream")},
         data={"metadata": meta},
         **{"headers": actor.headers, **kwargs},
     )
@@ -64,7 +86,7 @@ def _upload(
 def test_upload_list_get_delete(
     client: StrictClient, engine: Engine, settings: Settings, engineer: Actor, viewer: Actor
 ) -> None:
-    content = b"t,z\n" + b"0,0.1\n" * 100
+    content = _csv(100)
     response = _upload(client, engineer, content, metadata={"region": "A", "notes": "test"})
     assert response.status_code == 201, response.text
     body = response.json()
@@ -87,7 +109,7 @@ def test_upload_list_get_delete(
 
 
 def test_mdf_extension_and_format(client: StrictClient, engineer: Actor) -> None:
-    response = _upload(client, engineer, b"MDF     4.10", name="run.MF4", metadata={})
+    response = _upload(client, engineer, _mdf4(), name="run.MF4", metadata={})
     assert response.status_code == 201, response.text
     assert response.json()["format"] == "mdf" and response.json()["region_id"] is None
 
@@ -114,7 +136,7 @@ def test_upload_cap_with_content_length(
     small: StrictClient, engine: Engine, settings: Settings, engineer: Actor
 ) -> None:
     files, rows = _files(settings), _rows(engine)
-    ok = _upload(small, engineer, b"x" * LIMIT)
+    ok = _upload(small, engineer, _csv(size=LIMIT))
     assert ok.status_code == 201, ok.text
     files, rows = _files(settings), _rows(engine)
     assert_problem(_upload(small, engineer, b"x" * (LIMIT + 1)), 413, str(LIMIT))
@@ -137,8 +159,9 @@ def test_upload_cap_without_content_length(
             f'--{boundary}\r\nContent-Disposition: form-data; name="file"; '
             f'filename="big.csv"\r\n\r\n'
         ).encode()
-        for _ in range(size // 512):
-            yield b"y" * 512
+        content = _csv(size=size)
+        for a in range(0, size, 512):
+            yield content[a : a + 512]
         yield f"\r\n--{boundary}--\r\n".encode()
 
     headers = {**engineer.headers, "Content-Type": f"multipart/form-data; boundary={boundary}"}
@@ -236,11 +259,12 @@ def test_idempotent_upload_replays_without_a_second_file(
     client: StrictClient, engine: Engine, settings: Settings, engineer: Actor
 ) -> None:
     headers = {**engineer.headers, "Idempotency-Key": "upload-1"}
-    first = _upload(client, engineer, b"1,2\n", headers=headers)
+    first = _upload(client, engineer, _csv(), headers=headers)
     files, rows = _files(settings), _rows(engine)
-    second = _upload(client, engineer, b"1,2\n", headers=headers)
+    second = _upload(client, engineer, _csv(), headers=headers)
     assert second.status_code == 201 and second.json() == first.json()
     assert second.headers["location"] == first.headers["location"]
     assert _files(settings) == files and _rows(engine) == rows
-    assert_problem(_upload(client, engineer, b"other", headers=headers), 422, "different")
+    other = _upload(client, engineer, _csv(column="other"), headers=headers)
+    assert_problem(other, 422, "different")
     assert _files(settings) == files

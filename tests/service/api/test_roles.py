@@ -66,6 +66,17 @@ ROLE_TABLE: dict[str, int] = {
     f"GET {V1}/measurements": VIEWER,
     f"GET {V1}/measurements/{{measurement_id}}": VIEWER,
     f"DELETE {V1}/measurements/{{measurement_id}}": ENGINEER,
+    # Road estimation (issue 4: roadload_service.estimations.views, measurements PATCH).
+    f"PATCH {V1}/measurements/{{measurement_id}}": ENGINEER,
+    f"POST {V1}/estimations": ENGINEER,
+    f"GET {V1}/estimations": VIEWER,
+    f"GET {V1}/estimations/{{estimation_id}}": VIEWER,
+    f"POST {V1}/estimations/{{estimation_id}}/cancel": ENGINEER,
+    f"POST {V1}/estimations/{{estimation_id}}/accept": ENGINEER,
+    f"GET {V1}/estimations/{{estimation_id}}/profile": VIEWER,
+    f"GET {V1}/estimations/{{estimation_id}}/plots/psd": VIEWER,
+    f"GET {V1}/estimations/{{estimation_id}}/plots/profile": VIEWER,
+    f"POST {V1}/regions/{{region_id}}/versions/from-estimations": ADMIN,
     # Campaigns and comparisons (roadload_service.campaigns.views).
     f"POST {V1}/campaigns": ENGINEER,
     f"GET {V1}/campaigns": VIEWER,

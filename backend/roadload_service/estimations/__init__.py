@@ -1,0 +1,1 @@
+"""Road estimations from uploaded measurements (METHOD.md §10), and their accepted evidence."""

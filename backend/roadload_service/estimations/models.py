@@ -1,0 +1,69 @@
+"""The estimations table: one road estimated from one measurement, and its acceptance.
+
+The estimated profile is an array, so it lives in an ``.npz`` file under the data directory
+(`profile_path`); the statistics the dataset versions are built from are float64 columns.
+"""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Any
+
+from sqlalchemy import Boolean, CheckConstraint, ForeignKey, Index, String
+from sqlalchemy.orm import Mapped, mapped_column
+
+from roadload import PAYLOADS, ROAD_TYPES
+from roadload_service.db import Base, one_of, utcnow
+
+
+class Estimation(Base):
+    """A road estimated from a measurement by a worker, and whether it was accepted.
+
+    The vehicle is copied (`vehicle_snapshot`) so editing the vehicle later never changes what
+    an estimation ran with. Once accepted, the region and road type it is evidence for are
+    copied from its measurement (`region_id`, `road_type`), so later edits of the measurement
+    do not move accepted evidence between regions.
+    """
+
+    __tablename__ = "estimations"
+    __table_args__ = (
+        CheckConstraint(one_of("payload", PAYLOADS), name="payload"),
+        CheckConstraint(
+            f"road_type IS NULL OR {one_of('road_type', ROAD_TYPES)}", name="road_type"
+        ),
+        CheckConstraint("accepted_at IS NULL OR region_id IS NOT NULL", name="accepted_region"),
+        Index(None, "owner_id", "created_at"),
+        Index(None, "measurement_id"),
+        Index(None, "region_id", "road_type"),
+    )
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    owner_id: Mapped[int] = mapped_column(ForeignKey("users.id", ondelete="RESTRICT"))
+    # SET NULL: deleting a recording keeps the statistics estimated (and accepted) from it.
+    measurement_id: Mapped[int | None] = mapped_column(
+        ForeignKey("measurements.id", ondelete="SET NULL")
+    )
+    vehicle_id: Mapped[int | None] = mapped_column(ForeignKey("vehicles.id", ondelete="SET NULL"))
+    vehicle_snapshot: Mapped[dict[str, Any]]
+    payload: Mapped[str] = mapped_column(String(8))
+    smoother: Mapped[bool] = mapped_column(Boolean, default=False)
+    time_varying: Mapped[bool] = mapped_column(Boolean, default=False)
+    job_id: Mapped[int | None] = mapped_column(
+        ForeignKey("jobs.id", ondelete="SET NULL"), unique=True
+    )
+    # The Celery task id whose delivery runs the current attempt, and when that attempt began:
+    # a second message arriving while it is alive is a duplicate, not a new attempt.
+    attempt_delivery_id: Mapped[str | None] = mapped_column(String(64))
+    attempt_started_at: Mapped[datetime | None]
+    # RoadEstimate.to_dict() (sections included), once succeeded.
+    result: Mapped[dict[str, Any] | None]
+    s0_m3: Mapped[float | None]
+    # None when the section variances show no modulation (θ infinite).
+    theta: Mapped[float | None]
+    mean_speed_kmh: Mapped[float | None]
+    profile_path: Mapped[str | None] = mapped_column(String(512))
+    accepted_at: Mapped[datetime | None]
+    accepted_by: Mapped[int | None] = mapped_column(ForeignKey("users.id", ondelete="RESTRICT"))
+    region_id: Mapped[int | None] = mapped_column(ForeignKey("regions.id", ondelete="RESTRICT"))
+    road_type: Mapped[str | None] = mapped_column(String(16))
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)

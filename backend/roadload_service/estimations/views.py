@@ -1,0 +1,245 @@
+"""Road estimations under ``/api/v1/estimations``: start, list, read, profile, plots, accept.
+
+Thin views: parse, call `roadload_service.estimations.service` and map its errors to problems:
+not found → 404 (422 for ids named in a body), invalid input → 422, wrong state → 409.
+"""
+
+from __future__ import annotations
+
+import io
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import Annotated, Any, Literal
+
+from fastapi import APIRouter, Query, Request, Response
+from pydantic import BaseModel
+
+from roadload import write_opencrg, write_profile_csv
+from roadload_service.api.deps import (
+    PageDep,
+    Reader,
+    SessionDep,
+    SettingsDep,
+    Writer,
+    owned_or_admin,
+    paginated,
+)
+from roadload_service.api.errors import ProblemError
+from roadload_service.api.idempotency import IdempotencyDep
+from roadload_service.api.limits import check_active_jobs, check_submit_rate
+from roadload_service.estimations import plots, service
+from roadload_service.estimations.models import Estimation
+from roadload_service.estimations.schemas import EstimationCreate, EstimationList, EstimationOut
+from roadload_service.jobs import service as jobs
+from roadload_service.jobs.models import JobStatus
+
+router = APIRouter(prefix="/estimations", tags=["estimations"])
+
+
+class Figure(BaseModel):
+    """A Plotly figure: ``Plotly.newPlot(el, fig.data, fig.layout)``."""
+
+    data: list[dict[str, Any]]
+    layout: dict[str, Any]
+
+
+@contextmanager
+def _service_errors(not_found: int = 404) -> Iterator[None]:
+    try:
+        yield
+    except service.EstimationNotFoundError as exc:
+        raise ProblemError(not_found, str(exc)) from None
+    except service.EstimationInputError as exc:
+        raise ProblemError(422, str(exc), title="Invalid estimation input") from None
+    except jobs.JobStateError as exc:  # EstimationStateError included
+        raise ProblemError(409, str(exc)) from None
+
+
+def _get(session: SessionDep, estimation_id: int) -> Estimation:
+    with _service_errors():
+        return service.get_estimation(session, estimation_id)
+
+
+def _out(session: SessionDep, estimation_id: int) -> EstimationOut:
+    with _service_errors():
+        return EstimationOut.model_validate(service.status_of(session, estimation_id))
+
+
+@router.post(
+    "",
+    status_code=202,
+    response_model=EstimationOut,
+    summary="Estimate the road of a measurement on the workers (engineer).",
+    description=(
+        "Uses the measurement's channel map (or the default channel names), the vehicle "
+        "(default: roadload's) and the payload; 202 with `Location`, then poll the estimation "
+        "for status and progress. A measurement or vehicle that does not exist, or a channel "
+        "map that does not fit the file, is a 422; the submission rate and active-job limits "
+        "of campaigns apply (429)."
+    ),
+)
+def create_estimation(
+    body: EstimationCreate,
+    principal: Writer,
+    session: SessionDep,
+    settings: SettingsDep,
+    idem: IdempotencyDep,
+    request: Request,
+) -> Response:
+    """Check, store and enqueue an estimation."""
+    # A job submission like a campaign's: the user's rate and active-job limits (429).
+    check_submit_rate(request, principal.user.id)
+    try:
+        check_active_jobs(session, settings, principal.user.id)
+    finally:
+        session.commit()  # end the count's read before the service's write transaction
+    with _service_errors(not_found=422):
+        row = service.create_estimation(
+            session,
+            settings,
+            owner_id=principal.user.id,
+            measurement_id=body.measurement_id,
+            vehicle_id=body.vehicle_id,
+            payload=body.payload,
+            smoother=body.smoother,
+            time_varying=body.time_varying,
+        )
+    out = _out(session, row.id)
+    location = str(request.url_for("get_estimation", estimation_id=row.id).path)
+    return idem.respond(202, out, location)
+
+
+@router.get("", response_model=EstimationList, summary="List estimations, newest first.")
+def list_estimations(
+    principal: Reader,
+    session: SessionDep,
+    page: PageDep,
+    owner: Annotated[int | None, Query(description="Owner's user id.")] = None,
+    measurement_id: Annotated[int | None, Query()] = None,
+    status: Annotated[JobStatus | None, Query()] = None,
+    accepted: Annotated[bool | None, Query()] = None,
+) -> dict[str, Any]:
+    """Return a page of estimations matching the filters."""
+    items, total = service.list_estimations(
+        session,
+        limit=page.limit,
+        offset=page.offset,
+        owner_id=owner,
+        measurement_id=measurement_id,
+        status=status.value if status is not None else None,
+        accepted=accepted,
+    )
+    return paginated([EstimationOut.model_validate(i) for i in items], total, page)
+
+
+@router.get(
+    "/{estimation_id}",
+    response_model=EstimationOut,
+    summary="An estimation: status, progress and, once done, S0, θ, speed, IRI, ISO class.",
+)
+def get_estimation(estimation_id: int, principal: Reader, session: SessionDep) -> EstimationOut:
+    """Return estimation ``estimation_id``."""
+    return _out(session, estimation_id)
+
+
+@router.post(
+    "/{estimation_id}/cancel",
+    response_model=EstimationOut,
+    summary="Ask a queued or running estimation to stop (owner or admin; 409 when finished).",
+)
+def cancel_estimation(estimation_id: int, principal: Writer, session: SessionDep) -> EstimationOut:
+    """Set the cooperative cancel flag; an estimation no worker started is cancelled at once."""
+    row = _get(session, estimation_id)
+    owned_or_admin(principal, row.owner_id)
+    with _service_errors():
+        service.cancel_estimation(session, estimation_id)
+    return _out(session, estimation_id)
+
+
+@router.post(
+    "/{estimation_id}/accept",
+    response_model=EstimationOut,
+    summary="Accept a succeeded estimation as evidence for its region and road type (owner or "
+    "admin; 409 if already accepted or not succeeded).",
+)
+def accept_estimation(estimation_id: int, principal: Writer, session: SessionDep) -> EstimationOut:
+    """Record the estimation as evidence of its measurement's region and road type."""
+    row = _get(session, estimation_id)
+    owned_or_admin(principal, row.owner_id)
+    with _service_errors():
+        service.accept_estimation(session, row, actor_id=principal.user.id)
+    return _out(session, estimation_id)
+
+
+def _profile(session: SessionDep, settings: SettingsDep, estimation_id: int) -> Any:
+    row = _get(session, estimation_id)
+    # Detached, then the transaction ends: the file is read and the figure computed with no
+    # transaction open (a rollback would otherwise expire the row and reload it in a new one).
+    session.expunge(row)
+    session.rollback()
+    with _service_errors():
+        heights, step = service.load_profile(settings, row)
+    return row, heights, step
+
+
+@router.get(
+    "/{estimation_id}/profile",
+    summary="The estimated road profile as CSV (distance_m,height_m) or OpenCRG (409 until done).",
+    responses={200: {"content": {"text/csv": {}, "text/plain": {}}}},
+)
+def get_profile(
+    estimation_id: int,
+    principal: Reader,
+    session: SessionDep,
+    settings: SettingsDep,
+    format: Annotated[Literal["csv", "crg"], Query(description="csv or crg.")] = "csv",
+) -> Response:
+    """Write the profile with the core's writers."""
+    row, heights, step = _profile(session, settings, estimation_id)
+    out = io.StringIO()
+    if format == "csv":
+        write_profile_csv(out, heights, step)
+        media = "text/csv"
+    else:
+        write_opencrg(
+            out,
+            heights,
+            step,
+            comment=(
+                f"roadload estimation {row.id} of measurement {row.measurement_id}: "
+                f"S0={row.s0_m3:.4g} m^3, mean speed {row.mean_speed_kmh:.1f} km/h"
+            ),
+        )
+        media = "text/plain"
+    filename = f"estimation{row.id}.{format}"
+    return Response(
+        out.getvalue(),
+        media_type=media,
+        headers={"Content-Disposition": f'attachment; filename="{filename}"'},
+    )
+
+
+@router.get(
+    "/{estimation_id}/plots/psd",
+    response_model=Figure,
+    summary="Plotly figure: the estimate's PSD, the fitted ISO line and the ISO class bands.",
+)
+def plot_psd(
+    estimation_id: int, principal: Reader, session: SessionDep, settings: SettingsDep
+) -> dict[str, Any]:
+    """Return the PSD figure."""
+    row, heights, step = _profile(session, settings, estimation_id)
+    return plots.psd_figure(heights, step, float(row.s0_m3 or 0.0))
+
+
+@router.get(
+    "/{estimation_id}/plots/profile",
+    response_model=Figure,
+    summary="Plotly figure: the estimated profile against distance (decimated).",
+)
+def plot_profile(
+    estimation_id: int, principal: Reader, session: SessionDep, settings: SettingsDep
+) -> dict[str, Any]:
+    """Return the profile figure."""
+    _, heights, step = _profile(session, settings, estimation_id)
+    return plots.profile_figure(heights, step)

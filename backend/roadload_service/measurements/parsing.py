@@ -1,0 +1,125 @@
+"""Reading an upload with the core readers, and checking channel maps against what was read.
+
+An upload is parsed once, when it arrives: the readers' one-line `roadload.MeasurementError`
+becomes the 422 detail, and what they found (`roadload.Measurement.summary`: channels, units,
+rate, duration) is stored with the row. A channel map is checked against that summary, so a
+later ``PATCH`` or an estimation request never re-reads a large file inside a request.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from roadload import Channel, ChannelMap, MeasurementError, read_measurement
+from roadload import Measurement as CoreMeasurement
+from roadload_service.measurements.schemas import MeasurementMetadata
+
+_EMPTY = np.empty(0, dtype=np.float64)
+
+
+def read_options(metadata: MeasurementMetadata) -> dict[str, Any]:
+    """Return the reader options of an upload's metadata, as stored with the row."""
+    return {
+        "delimiter": metadata.delimiter,
+        "decimal": metadata.decimal,
+        "sample_rate_hz": metadata.sample_rate_hz,
+        "time_channel": metadata.time_channel,
+    }
+
+
+def read_file(path: Path, file_format: str, options: dict[str, Any]) -> CoreMeasurement:
+    """Read a stored (or temporary) measurement file with the core readers.
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        The file.
+    file_format : {"csv", "mdf"}
+    options : dict
+        As returned by `read_options`.
+
+    Returns
+    -------
+    roadload.Measurement
+
+    Raises
+    ------
+    roadload.MeasurementError
+        One line naming what is wrong; it starts with ``upload:`` (the file is read as bytes,
+        so no server path appears in the message).
+    """
+    # Bytes, not the path: the readers prefix their message with the source's name, and the
+    # temporary file's path is none of the client's business.
+    return read_measurement(
+        path.read_bytes(),
+        "mdf" if file_format == "mdf" else "csv",
+        delimiter=options.get("delimiter") or ",",
+        decimal=options.get("decimal") or ".",
+        sample_rate=options.get("sample_rate_hz"),
+        time_channel=options.get("time_channel"),
+    )
+
+
+def message(exc: MeasurementError, filename: str) -> str:
+    """Return the reader's message with the client's file name instead of ``upload``."""
+    text = str(exc)
+    prefix = "upload: "
+    if text.startswith(prefix):
+        text = f"{filename}: {text[len(prefix) :]}"
+    # An API client names the format in the upload's metadata.
+    return text.replace("read as format mdf", 'sent with metadata "format": "mdf"')
+
+
+def stand_in(summary: dict[str, Any]) -> CoreMeasurement:
+    """Return a `roadload.Measurement` with the channels of ``summary`` and no samples.
+
+    `roadload.ChannelMap.validate` looks only at channel names, units, dimensions and the time
+    channel, so this stand-in lets a map be checked without reading the file again.
+    """
+    channels = {
+        c["name"]: Channel(c["name"], _EMPTY, c["unit"], c["original_unit"], c["dimension"])
+        for c in summary["channels"]
+    }
+    return CoreMeasurement(
+        _EMPTY,
+        channels,
+        summary.get("time_channel"),
+        summary.get("format", "csv"),
+        bool(summary.get("uniform", True)),
+    )
+
+
+def check_channel_map(obj: Any, summary: dict[str, Any]) -> dict[str, Any]:
+    """Parse a channel map and check it against a measurement's summary.
+
+    Returns
+    -------
+    dict
+        The map in its normalised JSON form (`roadload.ChannelMap.to_json`).
+
+    Raises
+    ------
+    roadload.MeasurementError
+        A malformed map, a role's channel missing from the file, or a channel whose unit is of
+        the wrong dimension for its role.
+    """
+    cmap = ChannelMap.parse(obj)
+    cmap.validate(stand_in(summary))
+    return cmap.to_json()
+
+
+def effective_channel_map(summary: dict[str, Any], stored: dict[str, Any] | None) -> ChannelMap:
+    """Return the map an estimation uses: the stored one, else the default channel names.
+
+    Raises
+    ------
+    roadload.MeasurementError
+        If that map does not fit the file (e.g. no map stored and no default names present).
+    """
+    measurement = stand_in(summary)
+    cmap = ChannelMap.parse(stored) if stored is not None else ChannelMap.default(measurement)
+    cmap.validate(measurement)
+    return cmap
