@@ -21,6 +21,7 @@ from roadload_service.api.errors import install_problem_handlers
 from roadload_service.api.idempotency import install_idempotency
 from roadload_service.api.limits import install_limits
 from roadload_service.db import create_db_engine, read_only, session_factory
+from roadload_service.frontend import mount_frontend
 from roadload_service.settings import Settings, get_settings
 
 API_PREFIX = "/api/v1"
@@ -122,6 +123,7 @@ def create_app(settings: Settings | None = None, *, engine: Engine | None = None
         router = _load_router(spec)
         if router is not None:
             app.include_router(router, prefix=API_PREFIX)
+    mount_frontend(app)  # last: its /static mount must not shadow an API route
     return app
 
 

@@ -31,6 +31,10 @@ ROLE_TABLE: dict[str, int] = {
     "GET /docs/oauth2-redirect": ANONYMOUS,
     "GET /healthz": ANONYMOUS,
     "GET /readyz": ANONYMOUS,
+    # The dashboard's page and plotly.js (roadload_service.frontend): public static files; the
+    # data behind them comes from the API routes below.
+    "GET /": ANONYMOUS,
+    "GET /static/vendor/plotly.min.js": ANONYMOUS,
     f"POST {V1}/auth/token": ANONYMOUS,
     f"POST {V1}/auth/session": ANONYMOUS,
     f"POST {V1}/auth/logout": VIEWER,

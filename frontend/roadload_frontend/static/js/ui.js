@@ -1,0 +1,143 @@
+// Small DOM helpers shared by the views. Text always goes in as text nodes (never as HTML), so
+// names and error messages from the API cannot inject markup.
+
+let uid = 0;
+/** A page-unique id for label/field and error/field associations. */
+export function nextId(prefix = "f") {
+  uid += 1;
+  return `${prefix}-${uid}`;
+}
+
+/** Create an element: h("a", {href: "#/x", class: "button"}, "text", child, …). */
+export function h(tag, attrs = {}, ...children) {
+  const el = document.createElement(tag);
+  for (const [k, v] of Object.entries(attrs || {})) {
+    if (v === undefined || v === null || v === false) continue;
+    if (k.startsWith("on") && typeof v === "function") el.addEventListener(k.slice(2), v);
+    else if (k === "class") el.className = v;
+    else if (k === "dataset") Object.assign(el.dataset, v);
+    else if (k in el && typeof v !== "string") el[k] = v;
+    else el.setAttribute(k, v === true ? "" : String(v));
+  }
+  append(el, children);
+  return el;
+}
+
+function append(el, children) {
+  for (const c of children.flat(Infinity)) {
+    if (c === undefined || c === null || c === false) continue;
+    el.append(c instanceof Node ? c : document.createTextNode(String(c)));
+  }
+}
+
+/** Replace an element's children. */
+export function put(el, ...children) {
+  el.replaceChildren();
+  append(el, children);
+  return el;
+}
+
+/** A labelled field: returns {wrap, input, error}; the error text is tied to the input. */
+export function field(labelText, input, hintText) {
+  const id = input.id || nextId("in");
+  input.id = id;
+  const error = h("p", { class: "error", id: `${id}-err`, role: "alert" });
+  const hint = hintText ? h("span", { class: "hint", id: `${id}-hint` }, hintText) : null;
+  input.setAttribute("aria-describedby", [hint && hint.id, error.id].filter(Boolean).join(" "));
+  const wrap = h("div", { class: "field" }, h("label", { for: id }, labelText), hint, input, error);
+  return { wrap, input, error };
+}
+
+/** Show an API error (or clear it with null) in `target`, marking `input` invalid if given. */
+export function showError(target, err, input) {
+  const text = err ? (err.message || String(err)) : "";
+  target.textContent = text;
+  if (input) input.setAttribute("aria-invalid", err ? "true" : "false");
+}
+
+/** A status line for an action (role=status so screen readers hear it). */
+export function statusLine() {
+  return h("p", { class: "ok", role: "status" });
+}
+
+/** Announce a short message to screen readers. */
+export function announce(text) {
+  const el = document.getElementById("announce");
+  if (el) el.textContent = text;
+}
+
+/** Numbers as engineers read them: damage in scientific notation, the rest to 4 digits. */
+export function sci(x, digits = 3) {
+  if (x === null || x === undefined || Number.isNaN(x)) return "–";
+  return Number(x).toExponential(digits - 1);
+}
+
+export function num(x, digits = 4) {
+  if (x === null || x === undefined || Number.isNaN(x)) return "–";
+  const v = Number(x);
+  if (v !== 0 && (Math.abs(v) >= 1e6 || Math.abs(v) < 1e-3)) return v.toExponential(digits - 1);
+  return String(Number(v.toPrecision(digits)));
+}
+
+export function km(x) {
+  if (x === null || x === undefined || Number.isNaN(x)) return "–";
+  return Math.round(Number(x)).toLocaleString("en-GB");
+}
+
+export function when(iso) {
+  if (!iso) return "–";
+  const d = new Date(iso);
+  return d.toLocaleString("en-GB", { dateStyle: "medium", timeStyle: "short" });
+}
+
+export function duration(seconds) {
+  if (seconds === null || seconds === undefined) return "";
+  const s = Math.max(0, Math.round(seconds));
+  if (s < 60) return `${s} s`;
+  const m = Math.floor(s / 60);
+  if (m < 60) return `${m} min ${s % 60} s`;
+  return `${Math.floor(m / 60)} h ${m % 60} min`;
+}
+
+// Numbers (and number ranges) align right, words and links left.
+function isText(cell) {
+  if (cell instanceof Node) return cell.nodeName === "A";
+  return !/^[\d\s.,:%+\-−–…()e]*$/.test(String(cell));
+}
+
+/** A table from column headers and rows (arrays of cells; a cell may be a Node). */
+export function table(caption, headers, rows, { rowHeader = true } = {}) {
+  return h(
+    "div",
+    { class: "table-wrap" },
+    h(
+      "table",
+      {},
+      caption ? h("caption", {}, caption) : null,
+      h("thead", {}, h("tr", {}, headers.map((t, i) => h("th", { scope: "col", class: i === 0 ? "text" : "" }, t)))),
+      h(
+        "tbody",
+        {},
+        rows.map((cells) =>
+          h(
+            "tr",
+            {},
+            cells.map((c, i) =>
+              i === 0 && rowHeader ? h("th", { scope: "row" }, c) : h("td", { class: isText(c) ? "text" : "" }, c),
+            ),
+          ),
+        ),
+      ),
+    ),
+  );
+}
+
+/** A link that downloads from the API (the session cookie authorises it). */
+export function download(href, text, filename) {
+  return h("a", { class: "button", href, download: filename || "" }, text);
+}
+
+/** Read a file input's first file as text. */
+export function readText(file) {
+  return file.text();
+}

@@ -1,0 +1,473 @@
+// Campaigns: the list, the form (every METHOD.md setting, the paper's values prefilled), a
+// running campaign's live progress (SSE), and a finished one's results.
+import { API, del, get, getAll, post, watchCampaign } from "../api.js";
+import { plotBlock } from "../plots.js";
+import { announce, download, duration, field, h, num, put, sci, showError, table, when } from "../ui.js";
+
+export const CRITERIA = [
+  ["sprung_acceleration", "body (sprung) acceleration"],
+  ["unsprung_acceleration", "wheel (unsprung) acceleration"],
+  ["suspension_travel", "suspension travel"],
+];
+const ACTIVE = new Set(["queued", "running"]);
+
+// [name, label, hint, paper default, kind]; kind "int" | "float". METHOD.md's table.
+const MAIN_SETTINGS = [
+  ["simulations_per_situation", "Simulated customers N", "each drives all 15 life situations", 50, "int"],
+  ["profile_length_km", "Profile length L (km)", "per simulated road", 20, "float"],
+  ["virtual_customers", "Virtual customers M", "blank: the region's survey size", "", "int"],
+  ["mileage_km", "Target mileage (km)", "life of the design customer", 200000, "float"],
+  ["design_quantile", "Design quantile q*", "population quantile of the target", 0.99, "float"],
+];
+const ADVANCED_SETTINGS = [
+  ["speed_correlation", "Speed correlation ρ", "between one customer's situations", 0.8, "float"],
+  ["basquin_beta", "Basquin exponent β", "of the pseudo-damage", 6, "float"],
+  ["spatial_step_m", "Spatial step Δx (m)", "of generated profiles", 0.05, "float"],
+  ["band_low", "Band, lowest frequency (1/m)", "band_per_m[0]", 0.01, "float"],
+  ["band_high", "Band, highest frequency (1/m)", "band_per_m[1]", 10, "float"],
+  ["section_length_m", "Section length (m)", "stationary section", 200, "float"],
+  ["theta_min", "θ minimum", "draws below are redrawn", 0.2, "float"],
+  ["speed_min_kmh", "Minimum speed (km/h)", "speed vectors below are redrawn", 5, "float"],
+  ["usage_concentration", "Usage concentration α₀", "Dirichlet usage model", 20, "float"],
+  ["bootstrap_replicates", "Bootstrap replicates", "for the design-quantile interval", 1000, "int"],
+  ["confidence_level", "Confidence level", "of that interval", 0.95, "float"],
+  ["chunk_size", "Chunk size", "simulated customers per task; blank: the server's choice", "", "int"],
+];
+
+function statusText(c) {
+  const pct = `${Math.round(c.progress * 100)} %`;
+  return ACTIVE.has(c.status) ? `${c.status}, ${pct}` : c.status;
+}
+
+function label(c) {
+  return c.name ? `#${c.id} ${c.name}` : `#${c.id} region ${c.region}`;
+}
+
+function vehicleSummary(c) {
+  const o = c.vehicle_overrides || {};
+  const parts = Object.entries(o).map(([k, v]) => (k === "tyre_stiffness_factor" ? `kt × ${v}` : `${k} = ${v}`));
+  return (c.vehicle_id ? `vehicle #${c.vehicle_id}` : "default vehicle") + (parts.length ? `, ${parts.join(", ")}` : "");
+}
+
+// -- list ---------------------------------------------------------------------------------------
+const LIST_REFRESH_MS = 3000;
+
+export async function renderList(main, ctx) {
+  const items = (await get("/campaigns", { limit: 100 })).items;
+  // While a campaign runs, the list keeps its status column current.
+  if (items.some((c) => ACTIVE.has(c.status))) {
+    const timer = setTimeout(() => {
+      if (main.isConnected) renderList(main, ctx).catch(() => {});
+    }, LIST_REFRESH_MS);
+    ctx.onLeave(() => clearTimeout(timer));
+  }
+  put(
+    main,
+    h("h1", {}, "Campaigns"),
+    ctx.canWrite ? h("p", {}, h("a", { class: "button", href: "#/campaigns/new" }, "New campaign")) : null,
+    items.length === 0
+      ? h("p", { class: "muted" }, "No campaigns yet.")
+      : table(
+          null,
+          ["Campaign", "Region (dataset)", "Vehicle", "Seed", "Status", "Created"],
+          items.map((c) => [
+            h("a", { href: `#/campaigns/${c.id}` }, label(c)),
+            `${c.region} v${c.dataset_version_number}`,
+            vehicleSummary(c),
+            String(c.seed),
+            h("span", { class: `status ${c.status}` }, statusText(c)),
+            when(c.created_at),
+          ]),
+        ),
+  );
+}
+
+// -- form ---------------------------------------------------------------------------------------
+function numberInput(name, value, kind) {
+  return h("input", {
+    name,
+    type: "number",
+    step: kind === "int" ? "1" : "any",
+    inputmode: kind === "int" ? "numeric" : "decimal",
+    value: value === "" ? "" : String(value),
+  });
+}
+
+export async function renderForm(main, ctx) {
+  if (!ctx.canWrite) {
+    put(main, h("h1", {}, "New campaign"), h("p", {}, "Your role can view campaigns but not start them."));
+    return;
+  }
+  const [regions, vehicles] = await Promise.all([getAll("/regions"), getAll("/vehicles")]);
+  const errors = {}; // field name -> {input, error}
+  const add = (name, f) => {
+    errors[name] = f;
+    return f.wrap;
+  };
+
+  const nameIn = field("Name", h("input", { name: "name", maxlength: 128, placeholder: "e.g. A baseline" }));
+  const regionSel = h("select", { name: "region_id" }, regions.map((r) => h("option", { value: r.id }, `${r.name}`)));
+  const regionF = field("Region", regionSel);
+  const versionSel = h("select", { name: "dataset_version_id" });
+  const versionF = field("Dataset version", versionSel);
+  const loadVersions = async () => {
+    const versions = await getAll(`/regions/${regionSel.value}/versions`);
+    put(
+      versionSel,
+      h("option", { value: "" }, "latest"),
+      versions.map((v) => h("option", { value: v.id }, `v${v.number}: ${v.reason}`)),
+    );
+  };
+  regionSel.addEventListener("change", loadVersions);
+  const vehicleSel = h(
+    "select",
+    { name: "vehicle_id" },
+    h("option", { value: "" }, "roadload default quarter car"),
+    vehicles.map((v) => h("option", { value: v.id }, `${v.name} (#${v.id})`)),
+  );
+  const vehicleF = field("Vehicle", vehicleSel);
+  const tyreF = field("Tyre stiffness factor", numberInput("tyre_stiffness_factor", 1, "float"), "kt × this; 1.25 is the paper's stiffer tyre");
+  const seedF = field("Seed", numberInput("seed", 1, "int"), "blank: random, recorded");
+
+  const criteria = h(
+    "fieldset",
+    {},
+    h("legend", {}, "Criteria"),
+    CRITERIA.map(([value, text], i) => {
+      const id = `crit-${value}`;
+      return h(
+        "div",
+        {},
+        h("input", { type: "checkbox", id, name: "criteria", value, checked: i < 2 }),
+        " ",
+        h("label", { for: id }, `${value} (${text})`),
+      );
+    }),
+  );
+  const usageSel = h(
+    "select",
+    { name: "usage_model" },
+    h("option", { value: "" }, "automatic (survey rows if any, else Dirichlet)"),
+    h("option", { value: "dirichlet" }, "dirichlet"),
+    h("option", { value: "survey" }, "survey"),
+  );
+
+  const submitError = h("p", { class: "error", role: "alert" });
+  const form = h(
+    "form",
+    { novalidate: true, "aria-labelledby": "form-title" },
+    h("h1", { id: "form-title" }, "New campaign"),
+    h("p", { class: "muted" }, "Prefilled with the settings of Fauriat et al. (2015); smaller N and L run faster."),
+    h(
+      "fieldset",
+      {},
+      h("legend", {}, "Inputs"),
+      h("div", { class: "fields" }, add("name", nameIn), add("region_id", regionF), add("dataset_version_id", versionF), add("vehicle_id", vehicleF), add("vehicle_overrides", tyreF), add("seed", seedF)),
+    ),
+    h(
+      "fieldset",
+      {},
+      h("legend", {}, "Campaign"),
+      h("div", { class: "fields" }, MAIN_SETTINGS.map(([n, l, hint, d, k]) => add(n, field(l, numberInput(n, d, k), hint)))),
+      criteria,
+    ),
+    h(
+      "details",
+      {},
+      h("summary", {}, "Advanced settings"),
+      h(
+        "div",
+        { class: "fields" },
+        ADVANCED_SETTINGS.map(([n, l, hint, d, k]) => add(n, field(l, numberInput(n, d, k), hint))),
+        add("usage_model", field("Usage model", usageSel)),
+      ),
+    ),
+    h("div", { class: "actions" }, h("button", { class: "primary", type: "submit" }, "Start campaign")),
+    submitError,
+  );
+  form.addEventListener("submit", async (e) => {
+    e.preventDefault();
+    for (const f of Object.values(errors)) showError(f.error, null, f.input);
+    showError(submitError, null);
+    const body = collect(form);
+    const button = form.querySelector('button[type="submit"]');
+    button.disabled = true;
+    try {
+      const created = await post("/campaigns", body);
+      announce(`Campaign ${created.id} started`);
+      ctx.go(`#/campaigns/${created.id}`);
+    } catch (err) {
+      placeErrors(err, errors, submitError);
+    } finally {
+      button.disabled = false;
+    }
+  });
+  put(main, form);
+  await loadVersions();
+}
+
+function collect(form) {
+  const v = (name) => form.elements[name].value.trim();
+  const number = (name) => (v(name) === "" ? undefined : Number(v(name)));
+  const body = { name: v("name"), region_id: Number(v("region_id")) };
+  if (v("dataset_version_id")) body.dataset_version_id = Number(v("dataset_version_id"));
+  if (v("vehicle_id")) body.vehicle_id = Number(v("vehicle_id"));
+  const kt = number("tyre_stiffness_factor");
+  if (kt !== undefined && kt !== 1) body.vehicle_overrides = { tyre_stiffness_factor: kt };
+  if (number("seed") !== undefined) body.seed = number("seed");
+  for (const [n] of [...MAIN_SETTINGS, ...ADVANCED_SETTINGS]) {
+    if (n === "band_low" || n === "band_high") continue;
+    if (number(n) !== undefined) body[n] = number(n);
+  }
+  if (number("band_low") !== undefined && number("band_high") !== undefined) {
+    body.band_per_m = [number("band_low"), number("band_high")];
+  }
+  if (v("usage_model")) body.usage_model = v("usage_model");
+  body.criteria = [...form.querySelectorAll('input[name="criteria"]:checked')].map((c) => c.value);
+  return body;
+}
+
+/** Put a 422's per-field messages next to their fields; everything else next to the button. */
+export function placeErrors(err, fields, fallback) {
+  let placed = false;
+  for (const e of err.errors || []) {
+    const parts = String(e.loc || "").split(".");
+    const name = parts[1] === "band_per_m" ? "band_low" : parts[1];
+    const f = fields[name];
+    if (f) {
+      showError(f.error, { message: e.msg }, f.input);
+      placed = true;
+    }
+  }
+  if (!placed) {
+    // A setting named in the detail ("profile_length_km must be …") goes next to that field.
+    const named = Object.keys(fields)
+      .sort((a, b) => b.length - a.length)
+      .find((n) => new RegExp(`\\b${n}\\b`).test(err.message));
+    if (named) showError(fields[named].error, err, fields[named].input);
+  }
+  showError(fallback, err);
+}
+
+// -- detail -------------------------------------------------------------------------------------
+export async function renderDetail(main, ctx, id) {
+  const c = await get(`/campaigns/${id}`);
+  const progress = h("progress", { max: "1", value: String(c.progress), "aria-label": "Campaign progress" });
+  const statusEl = h("span", { class: `status ${c.status}` }, c.status);
+  const eta = h("span", { class: "muted" });
+  const chunks = h("span", { class: "muted" });
+  const actionError = h("p", { class: "error", role: "alert" });
+  // Viewers get no cancel button at all (not a hidden one).
+  const cancel = ctx.canWrite ? h("button", { type: "button", class: "danger" }, "Cancel campaign") : null;
+  const results = h("div", { id: "results" });
+
+  const show = (s) => {
+    statusEl.textContent = s.status;
+    statusEl.className = `status ${s.status}`;
+    progress.value = s.progress;
+    progress.setAttribute("aria-valuetext", `${Math.round(s.progress * 100)} %`);
+    chunks.textContent = `${s.chunks_done} of ${s.chunks_total} chunks`;
+    eta.textContent = ACTIVE.has(s.status) && s.eta_s !== null && s.eta_s !== undefined ? `about ${duration(s.eta_s)} left` : "";
+    if (cancel) cancel.hidden = !ACTIVE.has(s.status);
+    if (s.error) showError(actionError, { message: `The campaign failed: ${s.error}` });
+  };
+  cancel?.addEventListener("click", async () => {
+    showError(actionError, null);
+    cancel.disabled = true;
+    try {
+      await post(`/campaigns/${id}/cancel`);
+      announce("Cancellation requested");
+    } catch (err) {
+      showError(actionError, err);
+    } finally {
+      cancel.disabled = false;
+    }
+  });
+
+  const settingsRows = Object.entries(c.settings).map(([k, v]) => [k, Array.isArray(v) ? v.join(", ") : String(v)]);
+  put(
+    main,
+    h("h1", {}, `Campaign ${label(c)}`),
+    h(
+      "p",
+      {},
+      `Region ${c.region}, dataset v${c.dataset_version_number}; ${vehicleSummary(c)}; seed ${c.seed}. `,
+      c.parent_id ? h("a", { href: `#/campaigns/${c.parent_id}` }, `Variant of #${c.parent_id}.`) : null,
+    ),
+    h(
+      "section",
+      { class: "panel", "aria-label": "Progress" },
+      h("div", { class: "row" }, h("span", {}, "Status: ", statusEl), chunks, eta),
+      progress,
+      h("div", { class: "actions" }, cancel),
+      actionError,
+    ),
+    h("details", {}, h("summary", {}, "Settings and vehicle"), table(null, ["Setting", "Value"], settingsRows), table(null, ["Vehicle parameter", "Value"], Object.entries(c.vehicle).map(([k, v]) => [k, typeof v === "object" ? JSON.stringify(v) : String(v)]))),
+    results,
+  );
+  show(c);
+
+  if (ACTIVE.has(c.status)) {
+    const stop = watchCampaign(id, show, async (last) => {
+      show({ ...c, ...last });
+      if (last.status === "deleted") return showError(actionError, { message: "This campaign was deleted." });
+      if (last.status === "succeeded") await renderResults(results, ctx, c);
+      if (ctx.canWrite && main.isConnected) main.append(deleteBlock(ctx, c));
+    });
+    ctx.onLeave(stop);
+  } else if (c.status === "succeeded") {
+    await renderResults(results, ctx, c);
+  }
+  if (ctx.canWrite && !ACTIVE.has(c.status)) main.append(deleteBlock(ctx, c));
+}
+
+function deleteBlock(ctx, c) {
+  const error = h("p", { class: "error", role: "alert" });
+  const button = h("button", { type: "button", class: "danger" }, "Delete this campaign");
+  button.addEventListener("click", async () => {
+    if (!confirm(`Delete campaign #${c.id} and its result files?`)) return;
+    try {
+      await del(`/campaigns/${c.id}`);
+      ctx.go("#/campaigns");
+    } catch (err) {
+      showError(error, err);
+    }
+  });
+  return h("section", {}, h("h2", {}, "Delete"), button, error);
+}
+
+async function renderResults(el, ctx, c) {
+  const doc = await get(`/campaigns/${c.id}/results`);
+  const criteria = doc.settings.criteria;
+  const q = doc.settings.design_quantile;
+  const stem = `campaign-${c.id}`;
+  const quantileKeys = Object.keys(doc.quantiles[criteria[0]]);
+  const variant = ctx.canWrite ? await variantForm(ctx, c) : null;
+
+  put(
+    el,
+    h("h2", {}, "Results"),
+    h(
+      "div",
+      { class: "actions", role: "group", "aria-label": "Downloads" },
+      download(`${API}/campaigns/${c.id}/results`, "Result (JSON)", `${stem}.json`),
+      download(`${API}/campaigns/${c.id}/results.csv`, "Virtual customers (CSV)", `${stem}-customers.csv`),
+      download(`${API}/campaigns/${c.id}/simulations.csv`, "Simulated profiles (CSV)", `${stem}-simulations.csv`),
+    ),
+    table(
+      `Population damage quantiles (β = ${doc.settings.basquin_beta}, at ${doc.settings.mileage_km} km)`,
+      ["Quantile", ...criteria],
+      [
+        ...quantileKeys.map((k) => [`${Number(k) * 100} %`, ...criteria.map((cr) => sci(doc.quantiles[cr][k]))]),
+        [
+          `D(${q}) ${Math.round(doc.design_quantile_interval[criteria[0]].confidence_level * 100)} % interval`,
+          ...criteria.map((cr) => {
+            const i = doc.design_quantile_interval[cr];
+            return `${sci(i.low)} … ${sci(i.high)}`;
+          }),
+        ],
+      ],
+    ),
+    h("div", { class: "grid" }, criteria.map((cr) => plotBlock(`Quantile plot: ${cr}`, `/campaigns/${c.id}/plots/quantile?criterion=${cr}`, `${stem}-quantile-${cr}`))),
+    h("div", { class: "grid" }, plotBlock("Damage share per life situation", `/campaigns/${c.id}/plots/contributions`, `${stem}-contributions`), ...criteria.map((cr) => plotBlock(`Convergence: ${cr}`, `/campaigns/${c.id}/plots/convergence?criterion=${cr}`, `${stem}-convergence-${cr}`))),
+    drillDown(c, criteria),
+    variant,
+  );
+}
+
+function drillDown(c, criteria) {
+  const sel = h("select", {}, criteria.map((cr) => h("option", { value: cr }, cr)));
+  const countIn = h("input", { type: "number", min: "1", max: "100", value: "10", step: "1" });
+  const out = h("div", { "aria-live": "polite" });
+  const error = h("p", { class: "error", role: "alert" });
+  const load = async () => {
+    showError(error, null);
+    try {
+      const list = await get(`/campaigns/${c.id}/simulations`, { criterion: sel.value, limit: countIn.value || 10 });
+      put(
+        out,
+        table(
+          `The ${list.items.length} most damaging of ${list.total} simulated profiles (${list.criterion})`,
+          ["Simulated customer s", "Life situation", "S0 (10⁻⁶ m³)", "θ", "Speed (km/h)", "Pseudo-damage (per L)", "Road"],
+          list.items.map((s) => [
+            String(s.s),
+            `${s.road_type}, ${s.payload}`,
+            num(s.s0_m3 * 1e6),
+            num(s.theta),
+            num(s.speed_kmh),
+            sci(s.damage),
+            h(
+              "span",
+              { class: "actions" },
+              download(`${API}/campaigns/${c.id}/simulations/${s.s}/situations/${s.situation}/road.csv`, "CSV", `road-c${c.id}-s${s.s}-j${s.situation}.csv`),
+              download(`${API}/campaigns/${c.id}/simulations/${s.s}/situations/${s.situation}/road.crg`, "OpenCRG", `road-c${c.id}-s${s.s}-j${s.situation}.crg`),
+            ),
+          ]),
+        ),
+      );
+    } catch (err) {
+      showError(error, err);
+    }
+  };
+  sel.addEventListener("change", load);
+  countIn.addEventListener("change", load);
+  load();
+  return h(
+    "section",
+    { id: "drilldown" },
+    h("h2", {}, "Most severe simulated customers"),
+    h("div", { class: "row" }, field("Criterion", sel).wrap, field("How many", countIn).wrap),
+    out,
+    error,
+  );
+}
+
+async function variantForm(ctx, c) {
+  const vehicles = await getAll("/vehicles");
+  const fields = {};
+  const kt = field("Tyre stiffness factor", numberInput("tyre_stiffness_factor", 1.25, "float"), "kt × this, on the campaign's vehicle");
+  const veh = field(
+    "Vehicle",
+    h(
+      "select",
+      { name: "vehicle_id" },
+      h("option", { value: "" }, "this campaign's vehicle"),
+      vehicles.map((v) => h("option", { value: v.id }, `${v.name} (#${v.id})`)),
+    ),
+  );
+  const name = field("Name", h("input", { name: "name", maxlength: 128, value: `${c.name || c.region} kt×1.25` }));
+  fields.vehicle_overrides = kt;
+  fields.vehicle_id = veh;
+  fields.name = name;
+  kt.input.addEventListener("input", () => {
+    name.input.value = `${c.name || c.region} kt×${kt.input.value}`;
+  });
+  const error = h("p", { class: "error", role: "alert" });
+  const form = h(
+    "form",
+    { class: "panel", "aria-labelledby": "variant-title", novalidate: true },
+    h("h2", { id: "variant-title" }, "Run a variant"),
+    h("p", { class: "muted" }, "Same seed, dataset version and settings (hence the same roads and speeds); only the vehicle changes."),
+    h("div", { class: "row" }, veh.wrap, kt.wrap, name.wrap),
+    h("button", { class: "primary", type: "submit" }, "Run variant"),
+    error,
+  );
+  form.addEventListener("submit", async (e) => {
+    e.preventDefault();
+    for (const f of Object.values(fields)) showError(f.error, null, f.input);
+    showError(error, null);
+    const body = { name: name.input.value.trim() };
+    if (veh.input.value) body.vehicle_id = Number(veh.input.value);
+    const factor = kt.input.value.trim();
+    if (factor !== "" && Number(factor) !== 1) body.vehicle_overrides = { tyre_stiffness_factor: Number(factor) };
+    try {
+      const created = await post(`/campaigns/${c.id}/variants`, body);
+      ctx.go(`#/campaigns/${created.id}`);
+    } catch (err) {
+      placeErrors(err, fields, error);
+    }
+  });
+  return form;
+}
+
+export { label as campaignLabel };

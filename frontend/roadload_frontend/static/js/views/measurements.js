@@ -1,0 +1,416 @@
+// Measurements: upload recordings (with upload progress), list them, and on a recording's page
+// see what the server's readers found in it (channels, units, rate, duration), map its
+// channels to the filter's roles, and start road estimations from it.
+import { del, get, getAll, patch, post, upload } from "../api.js";
+import { announce, duration, field, h, nextId, num, put, sci, showError, table, when } from "../ui.js";
+
+const ROAD_TYPES = ["city", "country", "highway", "mountain", "off_road"];
+const PAYLOADS = ["0%", "50%", "100%"];
+
+// The channel roles of docs/estimation.md: [role, label, dimension of its unit].
+export const ROLES = [
+  ["time", "Time", "time"],
+  ["speed", "Speed", "velocity"],
+  ["suspension_travel", "Suspension travel (zs − zt)", "length"],
+  ["sprung_displacement", "Sprung displacement (zs)", "length"],
+  ["sprung_acceleration", "Sprung acceleration", "acceleration"],
+  ["unsprung_acceleration", "Unsprung acceleration", "acceleration"],
+];
+// Channel names looked for when a recording has no map (the server's defaults).
+const DEFAULT_NAMES = {
+  time: "time_s",
+  speed: "speed_kmh",
+  suspension_travel: "suspension_travel",
+  sprung_displacement: "sprung_displacement",
+  sprung_acceleration: "sprung_acceleration",
+  unsprung_acceleration: "unsprung_acceleration",
+};
+// Units the readers know, by dimension (suggestions; the server has the last word).
+const UNITS = {
+  time: ["s", "ms"],
+  velocity: ["m/s", "km/h", "kph"],
+  length: ["m", "cm", "mm"],
+  acceleration: ["m/s²", "m/s^2", "m/s2", "g"],
+};
+
+function size(bytes) {
+  if (bytes < 1024) return `${bytes} B`;
+  if (bytes < 1024 ** 2) return `${(bytes / 1024).toFixed(1)} KiB`;
+  return `${(bytes / 1024 ** 2).toFixed(1)} MiB`;
+}
+
+function rate(d) {
+  return d ? `${num(d.sample_rate_hz, 4)} Hz${d.uniform ? "" : " (mean; not uniform)"}` : "–";
+}
+
+export async function renderList(main, ctx) {
+  const [items, regions] = await Promise.all([getAll("/measurements"), getAll("/regions")]);
+  const regionName = Object.fromEntries(regions.map((r) => [r.id, r.name]));
+  put(
+    main,
+    h("h1", {}, "Measurements"),
+    ctx.canWrite ? uploadForm(ctx, regions) : null,
+    h("h2", {}, "Stored recordings"),
+    h("p", {}, h("a", { href: "#/estimations" }, "All road estimations")),
+    items.length === 0
+      ? h("p", { class: "muted" }, "No recordings yet.")
+      : table(
+          null,
+          ["File", "Format", "Size", "Channels", "Rate", "Duration", "Region", "Road type", "Uploaded"],
+          items.map((m) => [
+            h("a", { href: `#/measurements/${m.id}` }, `${m.original_filename} (#${m.id})`),
+            m.format,
+            size(m.size_bytes),
+            m.detected ? String(m.detected.channels.length) : "–",
+            rate(m.detected),
+            m.detected ? duration(m.detected.duration_s) : "–",
+            m.region_id ? regionName[m.region_id] || `#${m.region_id}` : "–",
+            m.road_type || "–",
+            when(m.created_at),
+          ]),
+        ),
+  );
+}
+
+function uploadForm(ctx, regions) {
+  const file = field("Recording", h("input", { type: "file", name: "file", accept: ".csv,.mf4,.mdf" }), ".csv, .mf4 or .mdf");
+  const region = field("Region", h("select", { name: "region" }, h("option", { value: "" }, "not given"), regions.map((r) => h("option", { value: r.name }, r.name))));
+  const road = field("Road type", h("select", { name: "road_type" }, h("option", { value: "" }, "not given"), ROAD_TYPES.map((t) => h("option", { value: t }, t))));
+  const notes = field("Notes", h("input", { name: "notes", maxlength: 10000 }));
+  // How to read a CSV file; MDF4 files carry their own time base and units.
+  const reading = {
+    delimiter: field("CSV delimiter", h("input", { name: "delimiter", value: ",", maxlength: 1, size: 3 }), "one character, e.g. , ; or tab"),
+    decimal: field("Decimal mark", h("select", { name: "decimal" }, h("option", { value: "." }, ". (point)"), h("option", { value: "," }, ", (comma)"))),
+    time_channel: field("Time column", h("input", { name: "time_channel" }), "default: time, time_s, t or the first in s/ms"),
+    sample_rate_hz: field("Sample rate (Hz)", h("input", { name: "sample_rate_hz", type: "number", min: "0", step: "any" }), "only for a CSV file without a time column"),
+  };
+  const bar = h("progress", { max: "1", value: "0", "aria-label": "Upload progress", hidden: true });
+  const error = h("p", { class: "error", role: "alert", id: "upload-error" });
+  const button = h("button", { type: "submit", class: "primary" }, "Upload");
+  const form = h(
+    "form",
+    { class: "panel", novalidate: true, "aria-labelledby": "upload-title" },
+    h("h2", { id: "upload-title" }, "Upload a recording"),
+    h("div", { class: "fields" }, file.wrap, region.wrap, road.wrap, notes.wrap),
+    h("details", {}, h("summary", {}, "CSV reading options"), h("div", { class: "fields" }, Object.values(reading).map((f) => f.wrap))),
+    h("div", { class: "actions" }, button, bar),
+    error,
+  );
+  form.addEventListener("submit", async (e) => {
+    e.preventDefault();
+    showError(error, null);
+    showError(file.error, null, file.input);
+    for (const r of Object.values(reading)) showError(r.error, null, r.input);
+    const f = file.input.files[0];
+    if (!f) return showError(file.error, { message: "Choose a file to upload." }, file.input);
+    const metadata = { notes: notes.input.value };
+    const delimiter = reading.delimiter.input.value === "tab" ? "\t" : reading.delimiter.input.value;
+    if (delimiter && delimiter !== ",") metadata.delimiter = delimiter;
+    if (reading.decimal.input.value !== ".") metadata.decimal = reading.decimal.input.value;
+    if (reading.time_channel.input.value.trim()) metadata.time_channel = reading.time_channel.input.value.trim();
+    if (reading.sample_rate_hz.input.value) metadata.sample_rate_hz = Number(reading.sample_rate_hz.input.value);
+    if (region.input.value) metadata.region = region.input.value;
+    if (road.input.value) metadata.road_type = road.input.value;
+    const data = new FormData();
+    data.append("file", f);
+    data.append("metadata", JSON.stringify(metadata));
+    bar.hidden = false;
+    bar.value = 0;
+    button.disabled = true;
+    try {
+      const made = await upload("/measurements", data, (p) => {
+        bar.value = p;
+      });
+      announce(`Uploaded ${made.original_filename}`);
+      ctx.go(`#/measurements/${made.id}`);
+    } catch (err) {
+      // The API's reason next to what it is about: a reading option it names, else the file
+      // (unknown extension, unreadable, …).
+      const named = Object.keys(reading).find((k) => err.message.includes(k) || (err.errors || []).some((x) => String(x.loc).endsWith(k)));
+      if (named) showError(reading[named].error, err, reading[named].input);
+      else showError(file.error, err, file.input);
+      showError(error, { message: `Upload refused: ${err.message}` });
+      bar.hidden = true;
+    } finally {
+      button.disabled = false;
+    }
+  });
+  return form;
+}
+
+export async function renderDetail(main, ctx, id) {
+  const [m, regions, estimations] = await Promise.all([
+    get(`/measurements/${id}`),
+    getAll("/regions"),
+    getAll("/estimations", { measurement_id: id }),
+  ]);
+  const regionName = Object.fromEntries(regions.map((r) => [r.id, r.name]));
+  const error = h("p", { class: "error", role: "alert" });
+  const d = m.detected;
+  const rows = [
+    ["File name", m.original_filename],
+    ["Format", m.format],
+    ["Size", `${size(m.size_bytes)} (${m.size_bytes} bytes)`],
+    ["SHA-256", m.sha256],
+    ["Region", m.region_id === null ? "–" : regionName[m.region_id] || `#${m.region_id}`],
+    ["Road type", m.road_type || "–"],
+    ["Notes", m.notes || "–"],
+    ["Uploaded", `${when(m.created_at)} by user #${m.owner_id}`],
+  ];
+  if (d) {
+    rows.push(
+      ["Samples", String(d.n_samples)],
+      ["Sample rate", rate(d)],
+      ["Duration", `${num(d.duration_s, 5)} s (${duration(d.duration_s)})`],
+      ["Time base", d.time_channel ? `channel ${d.time_channel}` : "from the sample rate"],
+    );
+  }
+  const mine = ctx.canWrite && (ctx.isAdmin || ctx.me.id === m.owner_id);
+  const remove = h("button", { type: "button", class: "danger" }, "Delete recording");
+  remove.addEventListener("click", async () => {
+    if (!confirm(`Delete ${m.original_filename}?`)) return;
+    try {
+      await del(`/measurements/${m.id}`);
+      ctx.go("#/measurements");
+    } catch (err) {
+      showError(error, err);
+    }
+  });
+  put(
+    main,
+    h("h1", {}, `Measurement #${m.id}: ${m.original_filename}`),
+    table(null, ["Property", "Value"], rows),
+    d
+      ? h(
+          "section",
+          { "aria-labelledby": "channels-title" },
+          h("h2", { id: "channels-title" }, "Detected channels"),
+          table(
+            null,
+            ["Channel", "Unit in the file", "SI unit", "Quantity"],
+            d.channels.map((c) => [c.name, c.original_unit || "(none)", c.unit || "(none)", c.dimension || "unknown"]),
+          ),
+        )
+      : h("p", { class: "muted" }, "This recording was stored before uploads were parsed: no channels known."),
+    d ? (mine ? mappingForm(ctx, m) : mappingTable(m)) : null,
+    estimationsBlock(ctx, m, estimations),
+    h("p", {}, h("a", { href: "#/measurements" }, "All measurements")),
+    mine ? remove : null,
+    error,
+  );
+}
+
+// -- channel map ----------------------------------------------------------------------------
+
+/** A stored map entry as {channel, unit, invert}. */
+function spec(value) {
+  if (!value) return { channel: "", unit: "", invert: false };
+  if (typeof value === "string") return { channel: value, unit: "", invert: false };
+  return { channel: value.channel || "", unit: value.unit || "", invert: Boolean(value.invert) };
+}
+
+/** What the map holds for each role: the stored map, else the default names the file has. */
+function initialMap(m) {
+  const names = new Set(m.detected.channels.map((c) => c.name));
+  if (m.detected.time_channel) names.add(m.detected.time_channel);
+  const out = {};
+  for (const [role] of ROLES) {
+    if (m.channel_map) out[role] = spec(m.channel_map[role]);
+    else out[role] = spec(names.has(DEFAULT_NAMES[role]) ? DEFAULT_NAMES[role] : "");
+  }
+  return out;
+}
+
+function mappingTable(m) {
+  const map = initialMap(m);
+  return h(
+    "section",
+    { "aria-labelledby": "map-title" },
+    h("h2", { id: "map-title" }, "Channel map"),
+    h("p", { class: "muted" }, m.channel_map ? "As saved for this recording." : "None saved: the default channel names are used."),
+    table(
+      null,
+      ["Role", "File channel", "Unit", "Inverted"],
+      ROLES.map(([role, label]) => [label, map[role].channel || "not used", map[role].unit || "as in the file", map[role].invert ? "yes" : "no"]),
+    ),
+  );
+}
+
+/** Which of a role's inputs a channel-map error is about: the unit, or the channel. */
+export function errorTarget(message) {
+  const m = /role '([a-z_]+)'/.exec(message);
+  if (!m) return null;
+  // "channel map: role 'x' needs a …, unit 'mm' is a …" and "role 'x': unknown unit …" are
+  // about the unit typed; "channel 'c' (unit 'mm') is a length; role 'x' needs …" and
+  // "missing channel …" are about the channel chosen.
+  const aboutUnit = /^channel map: role '[a-z_]+'/.test(message) && /unit/.test(message);
+  return { role: m[1], part: aboutUnit ? "unit" : "channel" };
+}
+
+function mappingForm(ctx, m) {
+  const map = initialMap(m);
+  const channels = m.detected.channels.map((c) => c.name);
+  const timeNames = m.detected.time_channel ? [m.detected.time_channel] : [];
+  const inputs = {}; // role → {channel, unit, invert, error}
+  const rows = ROLES.map(([role, label, dim]) => {
+    const errorId = nextId("map-err");
+    const error = h("p", { class: "error", role: "alert", id: errorId });
+    const names = role === "time" ? timeNames : channels;
+    const channel = h(
+      "select",
+      { name: `channel-${role}`, "aria-label": `File channel for ${label}`, "aria-describedby": errorId },
+      h("option", { value: "" }, "not used"),
+      names.map((n) => h("option", { value: n }, n)),
+    );
+    channel.value = names.includes(map[role].channel) ? map[role].channel : "";
+    const listId = nextId("units");
+    const unit = h("input", {
+      name: `unit-${role}`,
+      value: map[role].unit,
+      list: listId,
+      size: 9,
+      placeholder: "as in file",
+      "aria-label": `Unit for ${label}`,
+      "aria-describedby": errorId,
+    });
+    const invert = h("input", { type: "checkbox", name: `invert-${role}`, "aria-label": `Invert ${label}` });
+    invert.checked = map[role].invert;
+    inputs[role] = { channel, unit, invert, error };
+    return h(
+      "tr",
+      {},
+      h("th", { scope: "row" }, label, h("span", { class: "hint" }, ` (${dim})`)),
+      h("td", { class: "text" }, channel, error),
+      h("td", { class: "text" }, unit, h("datalist", { id: listId }, UNITS[dim].map((u) => h("option", { value: u })))),
+      h("td", { class: "text" }, invert),
+    );
+  });
+  const status = h("p", { class: "ok", role: "status" });
+  const formError = h("p", { class: "error", role: "alert", id: "map-error" });
+  const save = h("button", { type: "submit", class: "primary" }, "Save channel map");
+  const form = h(
+    "form",
+    { class: "panel", novalidate: true, "aria-labelledby": "map-title" },
+    h("h2", { id: "map-title" }, "Channel map"),
+    h(
+      "p",
+      { class: "hint" },
+      "Which file channel feeds each role of the filter. A unit given here replaces the file's own for that channel; invert flips its sign (suspension travel is extension positive).",
+    ),
+    h(
+      "div",
+      { class: "table-wrap" },
+      h(
+        "table",
+        { id: "map-table" },
+        h("caption", {}, "Role → file channel"),
+        h("thead", {}, h("tr", {}, ["Role", "File channel", "Unit", "Invert"].map((t) => h("th", { scope: "col", class: "text" }, t)))),
+        h("tbody", {}, rows),
+      ),
+    ),
+    h("div", { class: "actions" }, save),
+    status,
+    formError,
+  );
+  const clear = () => {
+    status.textContent = "";
+    showError(formError, null);
+    for (const i of Object.values(inputs)) {
+      showError(i.error, null, i.channel);
+      i.unit.setAttribute("aria-invalid", "false");
+    }
+  };
+  form.addEventListener("submit", async (e) => {
+    e.preventDefault();
+    clear();
+    const body = {};
+    for (const [role] of ROLES) {
+      const i = inputs[role];
+      if (!i.channel.value) continue;
+      const unit = i.unit.value.trim();
+      body[role] = unit || i.invert.checked ? { channel: i.channel.value, ...(unit ? { unit } : {}), invert: i.invert.checked } : i.channel.value;
+    }
+    save.disabled = true;
+    try {
+      const saved = await patch(`/measurements/${m.id}`, { channel_map: body });
+      m.channel_map = saved.channel_map;
+      status.textContent = "Channel map saved.";
+      announce("Channel map saved");
+    } catch (err) {
+      // Next to the role's field the API names; the whole text under the button as well.
+      const target = errorTarget(err.message);
+      if (target && inputs[target.role]) {
+        const i = inputs[target.role];
+        showError(i.error, err, target.part === "unit" ? i.unit : i.channel);
+        (target.part === "unit" ? i.unit : i.channel).focus();
+      }
+      showError(formError, { message: `Not saved: ${err.message}` });
+    } finally {
+      save.disabled = false;
+    }
+  });
+  return form;
+}
+
+// -- estimations of this recording ------------------------------------------------------------
+
+export function estimationRows(items) {
+  return items.map((e) => [
+    h("a", { href: `#/estimations/${e.id}` }, `Estimation #${e.id}`),
+    e.status,
+    e.payload,
+    e.s0_m3 === null ? "–" : sci(e.s0_m3, 3),
+    e.iso_class || "–",
+    e.accepted ? "yes" : "no",
+    when(e.created_at),
+  ]);
+}
+export const ESTIMATION_HEADERS = ["Estimation", "Status", "Payload", "S0 (m³)", "ISO class", "Accepted", "Created"];
+
+function estimationsBlock(ctx, m, items) {
+  return h(
+    "section",
+    { "aria-labelledby": "est-title" },
+    h("h2", { id: "est-title" }, "Road estimations"),
+    items.length === 0 ? h("p", { class: "muted" }, "None yet.") : table(null, ESTIMATION_HEADERS, estimationRows(items)),
+    ctx.canWrite && m.detected ? estimationForm(ctx, m) : null,
+  );
+}
+
+function estimationForm(ctx, m) {
+  const vehicle = field("Vehicle", h("select", { name: "vehicle" }, h("option", { value: "" }, "roadload default")), "the nominal vehicle of the filter");
+  const payload = field("Payload", h("select", { name: "payload" }, PAYLOADS.map((p) => h("option", { value: p }, p))), "during the recording");
+  const smootherBox = h("input", { type: "checkbox", name: "smoother", id: nextId("smoother") });
+  const smoother = h("div", { class: "field check" }, h("label", { for: smootherBox.id }, smootherBox, " RTS smoother after the filter"));
+  const error = h("p", { class: "error", role: "alert", id: "estimate-error" });
+  const button = h("button", { type: "submit", class: "primary" }, "Start estimation");
+  const form = h(
+    "form",
+    { class: "panel", novalidate: true, "aria-labelledby": "estimate-title" },
+    h("h3", { id: "estimate-title" }, "Estimate the road"),
+    h("div", { class: "fields" }, vehicle.wrap, payload.wrap, smoother),
+    h("div", { class: "actions" }, button),
+    error,
+  );
+  getAll("/vehicles")
+    .then((vs) => vehicle.input.append(...vs.map((v) => h("option", { value: String(v.id) }, `${v.name} (#${v.id})`))))
+    .catch((err) => showError(vehicle.error, err, vehicle.input));
+  form.addEventListener("submit", async (e) => {
+    e.preventDefault();
+    showError(error, null);
+    showError(vehicle.error, null, vehicle.input);
+    const body = { measurement_id: m.id, payload: payload.input.value, smoother: smootherBox.checked };
+    if (vehicle.input.value) body.vehicle_id = Number(vehicle.input.value);
+    button.disabled = true;
+    try {
+      const made = await post("/estimations", body);
+      announce(`Estimation ${made.id} started`);
+      ctx.go(`#/estimations/${made.id}`);
+    } catch (err) {
+      if (/vehicle/i.test(err.message)) showError(vehicle.error, err, vehicle.input);
+      showError(error, err);
+      button.disabled = false;
+    }
+  });
+  return form;
+}
