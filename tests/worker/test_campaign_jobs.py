@@ -316,11 +316,11 @@ def test_reaper_leaves_queued_chunks_alone_while_the_workers_are_busy(setup: Set
         _set_task(setup, campaign.id, i, sent_at=long_ago)
     # Chunk 0 started and beats: the workers are busy, chunks 1-3 are waiting their turn.
     _set_task(setup, campaign.id, 0, attempts=1, started_at=now, heartbeat_at=now)
-    report = service.reap(setup.sessions, setup.settings, stale_after_s=60.0)
+    report = service.reap(setup.sessions, lost, stale_after_s=60.0)  # sent where no one runs it
     assert report["chunks_sent"] == 0, report
     # Once nothing has beaten for the threshold, the started chunk and the queued ones are lost.
     _set_task(setup, campaign.id, 0, heartbeat_at=long_ago)
-    report = service.reap(setup.sessions, setup.settings, stale_after_s=60.0)
+    report = service.reap(setup.sessions, lost, stale_after_s=60.0)  # sent where no one runs it
     assert report["chunks_sent"] == 4, report
     assert _attempts(setup, campaign.id, 0) == 1  # sending counts no attempt
     with setup.sessions() as session:

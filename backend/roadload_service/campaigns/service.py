@@ -34,7 +34,7 @@ from dataclasses import dataclass
 from typing import Any, TypeVar
 
 from kombu.exceptions import KombuError
-from sqlalchemy import func, select, update
+from sqlalchemy import case, func, select, update
 from sqlalchemy.exc import IntegrityError, OperationalError
 from sqlalchemy.orm import Session, sessionmaker
 
@@ -431,9 +431,10 @@ def _create(
     session.commit()
     crash_point("campaign.after_commit")
     if enqueue:
+        sent: dict[int, str] = {}
         for index in range(len(plan)):
             try:
-                task_id = send_task(settings, TASK_CHUNK, campaign.id, index)
+                sent[index] = send_task(settings, TASK_CHUNK, campaign.id, index)
             except BROKER_ERRORS as exc:
                 # The campaign is committed: the reaper sends what is left once the broker is
                 # back. The caller gets a queued campaign, not an error.
@@ -441,15 +442,24 @@ def _create(
                     "campaign %s: broker unavailable (%s); the reaper will send", campaign.id, exc
                 )
                 break
-            _record_sent(session, campaign.id, job.id, index, task_id)
+        if sent:
+            _record_sent(session, campaign.id, job.id, sent)
     return campaign
 
 
-def _record_sent(session: Session, campaign_id: int, job_id: int, index: int, task_id: str) -> None:
-    # Each record is its own transaction that *starts* with its write: on SQLite a transaction
-    # that read first and then writes fails at once if a worker wrote meanwhile (the chunks
-    # already run while later ones are sent); one that writes first waits for the lock.
+def _record_sent(session: Session, campaign_id: int, job_id: int, sent: dict[int, str]) -> None:
+    """Record the sends of a new campaign's chunks, all in one short transaction.
+
+    One transaction, not one per chunk: with SQLite's single writer a transaction per message
+    queued the request behind every worker commit. A crash before this commit leaves the
+    tasks unsent in the database although their messages are queued; the reaper then sends
+    them again, and the copies are dropped as duplicates or as done.
+    """
     now = utcnow()
+    task_ids = case(
+        *((CampaignTask.chunk_index == index, task_id) for index, task_id in sent.items()),
+        else_=CampaignTask.celery_task_id,
+    )
     for attempt in range(30):
         try:
             session.execute(
@@ -457,9 +467,9 @@ def _record_sent(session: Session, campaign_id: int, job_id: int, index: int, ta
                 .where(
                     CampaignTask.campaign_id == campaign_id,
                     CampaignTask.kind == CampaignTaskKind.CHUNK.value,
-                    CampaignTask.chunk_index == index,
+                    CampaignTask.chunk_index.in_(list(sent)),
                 )
-                .values(sent_at=now, celery_task_id=task_id)
+                .values(sent_at=now, celery_task_id=task_ids)
                 .execution_options(synchronize_session=False)
             )
             session.execute(
