@@ -14,6 +14,8 @@ The points, in the order a campaign meets them:
     A worker stored the last chunk and claimed the aggregation, and has not sent it.
 ``campaign.mid_aggregate``
     A worker started the aggregation (attempt counted) and has not written the result.
+``estimation.mid_run``
+    A worker started an estimation (attempt counted) and has not stored its result.
 """
 
 from __future__ import annotations
@@ -27,14 +29,25 @@ log = logging.getLogger(__name__)
 CRASH_AT_ENV = "ROADLOAD_TEST_CRASH_AT"
 CRASH_MARKERS_ENV = "ROADLOAD_TEST_CRASH_MARKERS"
 POINTS = frozenset(
-    {"campaign.after_commit", "campaign.before_aggregate_send", "campaign.mid_aggregate"}
+    {
+        "campaign.after_commit",
+        "campaign.before_aggregate_send",
+        "campaign.mid_aggregate",
+        "estimation.mid_run",
+    }
 )
 
 
 def crash_point(name: str) -> None:
     """Exit the process here if the environment asks for a crash at ``name`` (see module)."""
     wanted = os.environ.get(CRASH_AT_ENV)
-    if not wanted or name not in {p.strip() for p in wanted.split(",")}:
+    if not wanted:
+        return
+    armed = {p.strip() for p in wanted.split(",")}
+    unknown = armed - POINTS
+    if unknown:  # a misspelt point would silently never fire, and its test prove nothing
+        raise ValueError(f"{CRASH_AT_ENV}: unknown point(s) {', '.join(sorted(unknown))}")
+    if name not in armed:
         return
     markers = os.environ.get(CRASH_MARKERS_ENV)
     if markers:

@@ -8,13 +8,15 @@ One service per setup, with fault injection (`roadload_service.faults`) armed on
    sending any chunk (the client gets no answer);
 3. ``campaign.before_aggregate_send``: the worker's pool process dies after storing the last
    chunk and claiming the aggregation, before sending it;
-4. ``campaign.mid_aggregate``: the pool process running the aggregation dies.
+4. ``campaign.mid_aggregate``: the pool process running the aggregation dies;
+5. ``estimation.mid_run``: the pool process running a road estimation dies.
 
 Kills mid-chunk (pool process and worker main process) are in ``tests/worker/test_faults.py``.
 After each API death the test starts the API again; the worker's pool replaces its processes
 and its reaper (stale threshold 3 s here) resends what was lost. Then: the upload left no row
 and, once swept, no file; exactly one campaign exists, it succeeded, every chunk is stored once
-and its numbers equal an uninterrupted in-process run of the same seed.
+and its numbers equal an uninterrupted in-process run of the same seed; exactly one estimation
+exists, it succeeded on its second attempt, and its S0 and θ equal the in-process filter's.
 """
 
 from __future__ import annotations
@@ -48,6 +50,7 @@ from tests.e2e.conftest import (
     wait_for,
 )
 from tests.hardening.figures import record
+from tests.service.estimations.synthetic import CHANNEL_MAP, recording
 
 API = "/api/v1"
 SEED = 11
@@ -57,7 +60,7 @@ SETTINGS: dict[str, Any] = {
     "virtual_customers": 300,
     "bootstrap_replicates": 50,
 }
-WORKER_POINTS = ("campaign.before_aggregate_send", "campaign.mid_aggregate")
+WORKER_POINTS = ("campaign.before_aggregate_send", "campaign.mid_aggregate", "estimation.mid_run")
 TIMEOUT_S = 120.0
 
 
@@ -147,6 +150,36 @@ def _campaign_rows(database_url: str, campaign_id: int) -> tuple[int, int]:
         engine.dispose()
 
 
+def _estimate_through_a_kill(stack: Stack, markers: Path) -> None:
+    drive = recording(5, speed_kmh=50.0)
+    with httpx.Client(base_url=stack.base_url, timeout=30) as http:
+        _login(http)
+        meta = {"region": "A", "road_type": "city", "channel_map": CHANNEL_MAP}
+        files = {"file": ("drive.csv", drive.content, "text/csv")}
+        up = http.post(f"{API}/measurements", files=files, data={"metadata": json.dumps(meta)})
+        assert up.status_code == 201, up.text
+        made = http.post(f"{API}/estimations", json={"measurement_id": up.json()["id"]})
+        assert made.status_code == 202, made.text
+        deadline = time.monotonic() + TIMEOUT_S
+        while True:
+            got = http.get(f"{API}/estimations/{made.json()['id']}").json()
+            if got["status"] in ("succeeded", "failed", "cancelled"):
+                break
+            assert time.monotonic() < deadline, f"{got}\n{stack.logs()}"
+            time.sleep(0.2)
+        assert got["status"] == "succeeded", f"{got}\n{stack.logs()}"
+        assert (markers / "estimation.mid_run").exists(), stack.logs()
+        assert got["attempts"] == 2, got  # the killed one and the one that finished
+        assert http.get(f"{API}/estimations").json()["total"] == 1
+    reference = roadload.estimate_road(
+        roadload.read_measurement(drive.content, "csv"),
+        roadload.ChannelMap.parse(CHANNEL_MAP),
+        roadload.DEFAULT_VEHICLE,
+        payload="0%",
+    )
+    assert got["s0_m3"] == reference.s0_m3 and got["theta"] == reference.theta
+
+
 def _reference() -> dict[str, Any]:
     return roadload.run_campaign(
         roadload.reference_region("A"),
@@ -206,7 +239,7 @@ def test_kills_at_each_point_lose_and_duplicate_nothing(setup: str, tmp_path: Pa
                 assert stack.worker.running(), stack.logs()
                 time.sleep(0.2)
             assert got["status"] == "succeeded", f"{got}\n{stack.logs()}"
-            for point in WORKER_POINTS:
+            for point in WORKER_POINTS[:2]:  # the campaign's; the estimation's comes later
                 assert (markers / point).exists(), f"{point} never fired\n{stack.logs()}"
             doc = http.get(f"{API}/campaigns/{campaign_id}/results").json()
 
@@ -227,10 +260,13 @@ def test_kills_at_each_point_lose_and_duplicate_nothing(setup: str, tmp_path: Pa
         assert swept.returncode == 0, swept.stdout + swept.stderr
         assert "1 temporary" in swept.stdout, swept.stdout
         assert not any((data_dir / "measurements").iterdir())
+
+        # 5. The pool process dies mid-estimation; the estimation is run again, once.
+        _estimate_through_a_kill(stack, markers)
     finally:
         launched.close()
-    record("faults injected and survived", 4, context=setup)
+    record("faults injected and survived", 5, context=setup)
     print(
-        f"\n[{setup}] 4 kills, 1 campaign stored once and equal to the reference, "
+        f"\n[{setup}] 5 kills, 1 campaign and 1 estimation stored once, equal to the reference, "
         f"{time.monotonic() - t0:.1f} s"
     )

@@ -58,6 +58,7 @@ from roadload_service.datasets.models import DatasetVersion, Region
 from roadload_service.datasets.service import create_dataset_version
 from roadload_service.db import utcnow
 from roadload_service.estimations.models import Estimation
+from roadload_service.faults import crash_point
 from roadload_service.jobs import service as jobs
 from roadload_service.jobs.models import Job, JobKind, JobStatus
 from roadload_service.jobs.queue import TASK_ESTIMATION, send_task
@@ -559,6 +560,7 @@ def run_estimation(
     )
     if start is None:
         return
+    crash_point("estimation.mid_run")
     reporter = _Reporter(session_factory, start.job_id, min(5.0, stale_after_s / 5))
     try:
         with reporter.running():
