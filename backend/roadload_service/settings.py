@@ -33,6 +33,9 @@ class Settings(BaseSettings):
         Largest page a list endpoint returns.
     max_virtual_customers, max_simulations_per_situation : int
         Upper bounds of a campaign's size, so one request cannot occupy the workers for days.
+    max_measurement_samples, max_measurement_channels : int
+        Largest recording accepted at upload: time samples and channels (422 above them,
+        nothing stored). Defaults: 20 million samples (11 h at 500 Hz), 256 channels.
     max_campaign_samples : int
         Largest campaign accepted at submission, in simulated road samples: simulated
         customers × situations × profile length ÷ spatial step (422 above it). The default,
@@ -64,6 +67,8 @@ class Settings(BaseSettings):
     pagination_max_limit: int = Field(default=500, gt=0)
     max_virtual_customers: int = Field(default=100_000, gt=0)
     max_simulations_per_situation: int = Field(default=1_000, gt=0)
+    max_measurement_samples: int = Field(default=20_000_000, gt=0)
+    max_measurement_channels: int = Field(default=256, gt=0)
     max_campaign_samples: int = Field(default=10_000_000_000, gt=0)
     max_active_jobs_per_user: int = Field(default=25, gt=0)
     login_rate_per_minute: int = Field(default=100, ge=0)

@@ -7,6 +7,7 @@ the campaign service), so no campaign is run and no worker is needed.
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Callable
 from typing import Any, get_type_hints
@@ -280,3 +281,34 @@ def test_every_list_endpoint_caps_its_page(
             client.get(url, params={"limit": 8}, headers=admin.headers), 422, "at most 7"
         )
         assert body["errors"][0]["loc"] == "query.limit"
+
+
+def _upload(client: StrictClient, actor: Actor, content: bytes) -> Any:
+    files = {"file": ("drive.csv", content, "text/csv")}
+    meta = json.dumps({"region": "A", "road_type": "city"})
+    return client.post(
+        "/api/v1/measurements", files=files, data={"metadata": meta}, headers=actor.headers
+    )
+
+
+def _files(settings: Settings) -> list[str]:
+    root = settings.data_dir / "measurements"
+    return sorted(p.name for p in root.iterdir()) if root.is_dir() else []
+
+
+def test_samples_and_channels_per_measurement_are_422_and_store_nothing(
+    limited_app: ClientFactory, settings: Settings, engineer: Actor
+) -> None:
+    rows = "\n".join(f"{k / 100:.2f},{50 + k % 3},{k % 7}" for k in range(40))
+    content = f"time_s,speed_kmh,travel_mm\n{rows}\n".encode()
+    before = _files(settings)
+    few_samples = limited_app(max_measurement_samples=39)
+    problem = refused(_upload(few_samples, engineer, content), 422, "40 samples")
+    assert problem["samples"] == 40 and problem["limit"] == 39
+    few_channels = limited_app(max_measurement_channels=1)
+    problem = refused(_upload(few_channels, engineer, content), 422, "2 channels")
+    assert problem["channels"] == 2 and problem["limit"] == 1
+    assert _files(settings) == before  # neither file was kept
+    # At the limits the same recording is taken.
+    exact = limited_app(max_measurement_samples=40, max_measurement_channels=2)
+    assert _upload(exact, engineer, content).status_code == 201

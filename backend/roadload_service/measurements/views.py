@@ -30,6 +30,7 @@ from roadload_service.measurements.schemas import (
     MeasurementOut,
     MeasurementPatch,
 )
+from roadload_service.settings import Settings
 
 router = APIRouter(prefix="/measurements", tags=["measurements"])
 
@@ -64,6 +65,29 @@ def _metadata(fields: dict[str, str]) -> MeasurementMetadata:
 
 def _unreadable(exc: MeasurementError, filename: str) -> ProblemError:
     return ProblemError(422, parsing.message(exc, filename), title="Unreadable measurement")
+
+
+def _check_size(summary: dict[str, Any], settings: Settings) -> None:
+    """Refuse (422) a recording with more samples or channels than this service takes."""
+    samples, channels = int(summary["n_samples"]), len(summary["channels"])
+    if samples > settings.max_measurement_samples:
+        raise ProblemError(
+            422,
+            f"the recording has {samples} samples; this service takes at most "
+            f"{settings.max_measurement_samples} per measurement",
+            title="Measurement too large",
+            samples=samples,
+            limit=settings.max_measurement_samples,
+        )
+    if channels > settings.max_measurement_channels:
+        raise ProblemError(
+            422,
+            f"the recording has {channels} channels; this service takes at most "
+            f"{settings.max_measurement_channels} per measurement",
+            title="Measurement too large",
+            channels=channels,
+            limit=settings.max_measurement_channels,
+        )
 
 
 async def _parse(
@@ -139,6 +163,7 @@ async def upload_measurement(
     try:
         metadata = _metadata(upload.fields)
         summary, options, cmap = await _parse(upload, metadata)
+        _check_size(summary, settings)
         replay = idem.begin(
             fingerprint_of(upload.sha256, upload.original_filename, metadata.model_dump_json())
         )
