@@ -71,7 +71,9 @@ class Server:
             yield http
 
 
-@pytest.fixture(scope="session")
+# Package scope: the browser (and playwright's event loop in the main thread) and the server
+# go once the dashboard tests are done, not at the end of the whole run.
+@pytest.fixture(scope="package")
 def server(browser: Any, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
     """Migrate and seed the embedded setup, start API and worker; stop both afterwards.
 
@@ -89,7 +91,7 @@ def server(browser: Any, tmp_path_factory: pytest.TempPathFactory) -> Iterator[S
         launched.close()
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="package")
 def browser() -> Iterator[Any]:
     """Headless Debian chromium under playwright, or a skip saying what is missing."""
     try:

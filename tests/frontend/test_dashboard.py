@@ -20,10 +20,12 @@ from tests.e2e.conftest import ADMIN_PASSWORD
 
 from .conftest import Server, Session, screenshot, sign_in
 
-# Tiny campaigns: 8 simulated customers in 8 chunks, so the bar has steps to show.
+# Large enough that the bar shows values between 0 and 1: 16 chunks of about 0.3 s on two
+# workers take several of the event stream's 0.5 s polls (8 chunks of 5 km could finish
+# within one, and the bar jump from 0 to 1).
 SMALL = {
-    "Simulated customers N": "8",
-    "Profile length L (km)": "5",
+    "Simulated customers N": "16",
+    "Profile length L (km)": "15",
     "Virtual customers M": "300",
 }
 ADVANCED = {"Bootstrap replicates": "50", "Chunk size": "1"}
@@ -68,7 +70,7 @@ def _assert_labelled(page: Any) -> None:
     assert not unlabelled, unlabelled
 
 
-def _run_from_form(page: Any, name: str, region: str) -> int:
+def _run_from_form(page: Any, name: str, region: str, server: Server) -> int:
     """Fill the campaign form, start it, and follow the bar to the end; return the id."""
     page.goto("/#/campaigns/new")
     page.get_by_role("heading", name="New campaign").wait_for()
@@ -90,7 +92,13 @@ def _run_from_form(page: Any, name: str, region: str) -> int:
         _assert_labelled(page)
         screenshot(page, "campaign-form")
     page.get_by_role("button", name="Start campaign").click()
-    page.get_by_role("heading", name="Campaign #").wait_for()
+    try:
+        page.get_by_role("heading", name="Campaign #").wait_for(timeout=60_000)
+    except Exception as exc:  # say what the page showed instead, and what the server did
+        shown = page.locator("main").inner_text()[:2000]
+        raise AssertionError(
+            f"no campaign page after Start: {exc}\n--- page ---\n{shown}\n{server.logs()}"
+        ) from None
     campaign_id = int(page.url.rsplit("/", 1)[1])
     return campaign_id
 
@@ -173,7 +181,7 @@ def test_campaigns_for_a_and_b_from_the_form(session: Session, server: Server) -
     page = session.page()
     sign_in(page, "admin", ADMIN_PASSWORD)
     for name, region in (("A-morning", "A"), ("B-morning", "B")):
-        campaign_id = _run_from_form(page, name, region)
+        campaign_id = _run_from_form(page, name, region, server)
         seen, etas = _follow(page, server)
         # The bar moved: it showed at least one value strictly between start and end, it
         # never went back, and it ended full.

@@ -35,6 +35,7 @@ import httpx
 import pytest
 
 from roadload_cli.service_commands import WORKER_NICE
+from tests.asyncio_support import run_coroutine
 from tests.e2e.conftest import (
     ADMIN_PASSWORD,
     NUMBA_CACHE_DIR,
@@ -333,7 +334,7 @@ def test_reads_under_load_idle_and_busy(service: Service) -> None:
         paths = _reads(http, probe)
         alone = _service_times(http, paths)
 
-        idle = asyncio.run(_open_loop(service, paths, "idle"))
+        idle = run_coroutine(_open_loop(service, paths, "idle"))
         print(idle.line(), flush=True)
         _drain(http, paths)
 
@@ -358,7 +359,7 @@ def test_reads_under_load_idle_and_busy(service: Service) -> None:
             60,
             0.1,
         )
-        busy = asyncio.run(_open_loop(service, paths, "busy"))
+        busy = run_coroutine(_open_loop(service, paths, "busy"))
         after = _status(http, busy_id)
         http.post(f"{API}/campaigns/{busy_id}/cancel")
 

@@ -17,6 +17,7 @@ from sqlalchemy.orm import Session
 from roadload_service.app import create_app
 from roadload_service.measurements.models import Measurement
 from roadload_service.settings import Settings
+from tests.asyncio_support import run_coroutine
 
 from .conftest import Actor, StrictClient, assert_problem
 
@@ -237,7 +238,7 @@ def test_aborted_upload_stores_nothing(
         "server": ("testserver", 80),
         "state": {},
     }
-    asyncio.run(app(scope, receive, send))
+    run_coroutine(app(scope, receive, send))
     assert seen_partial == [True]
     assert _files(settings) == files and _rows(engine) == rows
     start = next(m for m in sent if m["type"] == "http.response.start")
