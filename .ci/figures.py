@@ -47,11 +47,22 @@ class Row:
     combine: str
     unit: str = ""
     values: list[float] = field(default_factory=list)
-    contexts: list[str] = field(default_factory=list)
+    # Values by where they come from; one test may record once per case.
+    contexts: dict[str, list[float]] = field(default_factory=dict)
+
+    def fold(self, values: list[float]) -> float:
+        """Return the sum, or the largest value for ``combine="max"``."""
+        return max(values) if self.combine == "max" else sum(values)
 
     def total(self) -> float:
-        """Return the sum, or the largest value for ``combine="max"``."""
-        return max(self.values) if self.combine == "max" else sum(self.values)
+        """Return the fold of every value."""
+        return self.fold(self.values)
+
+    def sources(self) -> str:
+        """Return ``context: value`` per context, folded, in alphabetical order."""
+        return ", ".join(
+            f"{c}: {_number(self.fold(v))}" for c, v in sorted(self.contexts.items())
+        )
 
 
 def load(directory: Path) -> dict[str, Row]:
@@ -70,7 +81,7 @@ def load(directory: Path) -> dict[str, Row]:
         row.values.append(value)
         context = str(record.get("context", ""))
         if context:
-            row.contexts.append(f"{context}: {_number(value)}")
+            row.contexts.setdefault(context, []).append(value)
     return rows
 
 
@@ -91,7 +102,7 @@ def table(rows: dict[str, Row]) -> str:
             continue
         value = _number(row.total()) + (f" {row.unit}" if row.unit else "")
         how = "max" if row.combine == "max" else "sum"
-        detail = (f"{how} of {len(row.values)}: " + ", ".join(row.contexts)) if row.contexts else ""
+        detail = f"{how} of {len(row.values)}: {row.sources()}" if row.contexts else ""
         lines.append((name, value, detail))
     width = max(len(name) for name, _, _ in lines)
     value_width = max(len(value) for _, value, _ in lines)

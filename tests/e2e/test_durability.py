@@ -265,7 +265,9 @@ def test_kills_at_each_point_lose_and_duplicate_nothing(setup: str, tmp_path: Pa
         _estimate_through_a_kill(stack, markers)
     finally:
         launched.close()
-    record("faults injected and survived", 5, context=setup)
+    # Recorded once every check above held: five kills, each survived.
+    record("faults injected", 5, context=f"{setup}: kills at 5 points")
+    record("faults survived", 5, context=f"{setup}: kills at 5 points")
     print(
         f"\n[{setup}] 5 kills, 1 campaign and 1 estimation stored once, equal to the reference, "
         f"{time.monotonic() - t0:.1f} s"

@@ -286,7 +286,8 @@ def test_kill_of_the_pool_process_running_a_chunk(
     assert worker.process.poll() is None  # the main process survived and replaced the child
     attempts = {t.chunk_index: t.attempts for t in tasks(setup, campaign.id) if t.kind == "chunk"}
     assert all(attempts[i] >= 2 for i in running), attempts  # the killed chunk ran again
-    record("faults injected and survived", 1, context=f"{setup.name}: pool kill mid-chunk")
+    record("faults injected", 1, context=f"{setup.name}: pool kill mid-chunk")
+    record("faults survived", 1, context=f"{setup.name}: pool kill mid-chunk")
     print(
         f"\n[{setup.name}] pool process {victim} killed during chunk(s) {sorted(running)}; "
         f"{st['status']} {time.monotonic() - killed_at:.2f} s later "
@@ -318,7 +319,8 @@ def test_kill_of_the_worker_main_process_then_a_new_worker(
     orphans = [p for p in pool if Path(f"/proc/{p}").exists() and cpu_ticks(p) >= 0]
     attempts = {t.chunk_index: t.attempts for t in tasks(setup, campaign.id) if t.kind == "chunk"}
     assert max(attempts.values()) <= 2, attempts
-    record("faults injected and survived", 1, context=f"{setup.name}: worker main process kill")
+    record("faults injected", 1, context=f"{setup.name}: worker main process kill")
+    record("faults survived", 1, context=f"{setup.name}: worker main process kill")
     print(
         f"\n[{setup.name}] main process killed during chunk(s) {sorted(running)}; "
         f"{st['status']} {time.monotonic() - killed_at:.2f} s later "
@@ -434,7 +436,8 @@ def test_redis_restarted_empty_mid_run(
     assert_completed_once(setup, settings, campaign.id)
     assert worker.process.poll() is None
     attempts = {t.chunk_index: t.attempts for t in tasks(setup, campaign.id) if t.kind == "chunk"}
-    record("faults injected and survived", 1, context=f"{setup.name}: Redis restarted empty")
+    record("faults injected", 1, context=f"{setup.name}: Redis restarted empty")
+    record("faults survived", 1, context=f"{setup.name}: Redis restarted empty")
     print(
         f"\n[{setup.name}] Redis restarted empty; {st['status']} "
         f"{time.monotonic() - restarted_at:.2f} s after the restart; attempts {attempts}"

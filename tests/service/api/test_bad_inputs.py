@@ -415,5 +415,8 @@ def test_every_bad_input_is_refused_and_stores_nothing(
             failures.append(f"{case.name}: {exc}")
         if _snapshot(engine, settings.data_dir) != before:
             failures.append(f"{case.name}: something was stored")
-    record("bad inputs tried and rejected", len(CASES) - len(failures), context=backend)
+    record("bad inputs tried", len(CASES), context=f"JSON and CSV bodies, {backend}")
+    record(
+        "bad inputs rejected", len(CASES) - len(failures), context=f"JSON and CSV bodies, {backend}"
+    )
     assert not failures, "\n".join(failures)

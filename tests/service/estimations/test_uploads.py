@@ -13,6 +13,7 @@ from sqlalchemy.orm import Session
 
 from roadload_service.measurements.models import Measurement
 from roadload_service.settings import Settings
+from tests.hardening.figures import record
 from tests.service.api.conftest import Actor, StrictClient, assert_problem
 
 from .conftest import MEASUREMENTS, upload
@@ -115,11 +116,13 @@ def test_bad_file_is_422_with_the_reader_message_and_nothing_stored(
 ) -> None:
     content, name, metadata, expected = BAD_FILES[case]
     before = _state(engine, settings)
+    record("bad inputs tried", 1, context="measurement files")
     body = assert_problem(upload(client, engineer, content, name=name, metadata=metadata), 422)
     assert expected.lower() in body["detail"].lower(), body
     assert "\n" not in body["detail"] and str(settings.data_dir) not in body["detail"]
     # Nothing half-stored: no row, no file (final or temporary).
     assert _state(engine, settings) == before
+    record("bad inputs rejected", 1, context="measurement files")
 
 
 def test_good_csv_reports_channels_units_rate_duration_and_stores_options(
