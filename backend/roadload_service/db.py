@@ -7,13 +7,15 @@ always ``Double`` (float64 / DOUBLE PRECISION) and timestamps are timezone-aware
 from __future__ import annotations
 
 import sqlite3
-from collections.abc import Iterable
+import time
+from collections.abc import Callable, Iterable
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any, ClassVar, TypeVar
 
 from sqlalchemy import JSON, DateTime, Double, Engine, MetaData, create_engine, event
 from sqlalchemy.engine import URL, Dialect, make_url
+from sqlalchemy.exc import OperationalError
 from sqlalchemy.orm import DeclarativeBase, Session, sessionmaker
 from sqlalchemy.pool import ConnectionPoolEntry
 from sqlalchemy.types import TypeDecorator
@@ -170,3 +172,28 @@ def session_factory(engine: Engine) -> sessionmaker[Session]:
     ``expire_on_commit=False`` so objects returned by a service stay readable after its commit.
     """
     return sessionmaker(bind=engine, expire_on_commit=False)
+
+
+_T = TypeVar("_T")
+
+
+def run_transaction(
+    factory: sessionmaker[Session], work: Callable[[Session], _T], *, tries: int = 30
+) -> _T:
+    """Run ``work`` in a new session and commit, retrying the whole unit when the database is busy.
+
+    For the workers' short units of work. A busy SQLite database (past its busy timeout) or a
+    PostgreSQL deadlock is transient: the unit runs again, with a backoff of at most 0.5 s.
+    """
+    for attempt in range(tries):
+        with factory() as session:
+            try:
+                value = work(session)
+                session.commit()
+                return value
+            except OperationalError:
+                session.rollback()
+                if attempt == tries - 1:
+                    raise
+        time.sleep(min(0.5, 0.02 * 2**attempt))
+    raise AssertionError("unreachable")

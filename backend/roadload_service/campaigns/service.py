@@ -28,10 +28,10 @@ import os
 import secrets
 import threading
 import time
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Any, TypeVar
+from typing import Any
 
 from kombu.exceptions import KombuError
 from sqlalchemy import case, func, select, update
@@ -66,7 +66,7 @@ from roadload_service.campaigns.storage import (
 )
 from roadload_service.datasets.models import DatasetVersion, Region
 from roadload_service.datasets.service import NotFoundError, get_version, load_version
-from roadload_service.db import utcnow
+from roadload_service.db import run_transaction, utcnow
 from roadload_service.faults import crash_point
 from roadload_service.jobs import service as jobs
 from roadload_service.jobs.models import Job, JobKind, JobStatus
@@ -77,7 +77,6 @@ from roadload_service.vehicles.models import Vehicle as VehicleRow
 log = logging.getLogger(__name__)
 
 SessionFactory = sessionmaker[Session]
-_T = TypeVar("_T")
 
 DEFAULT_STALE_AFTER_S = 120.0
 """A task whose last sign of life (send or heartbeat) is older than this counts as dead."""
@@ -108,27 +107,8 @@ class CampaignStateError(jobs.JobStateError):
 
 
 # -- small helpers ------------------------------------------------------------------------------
-def _transaction(
-    session_factory: SessionFactory, work: Callable[[Session], _T], *, tries: int = 30
-) -> _T:
-    """Run ``work`` in a new session and commit, retrying when the database is busy.
-
-    SQLite (WAL) refuses at once, without waiting for its busy timeout, a transaction that read
-    a snapshot and then wants to write after another writer committed ("database is locked");
-    PostgreSQL may report a deadlock. Both are transient: run the whole unit again.
-    """
-    for attempt in range(tries):
-        with session_factory() as session:
-            try:
-                value = work(session)
-                session.commit()
-                return value
-            except OperationalError:
-                session.rollback()
-                if attempt == tries - 1:
-                    raise
-        time.sleep(min(0.5, 0.02 * 2**attempt))
-    raise AssertionError("unreachable")
+# Every unit of work of a worker is short and retried as a whole (db.run_transaction).
+_transaction = run_transaction
 
 
 def _get_campaign(session: Session, campaign_id: int) -> Campaign:

@@ -27,11 +27,11 @@ import os
 import tempfile
 import threading
 import time
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -56,7 +56,7 @@ from roadload_service.audit.service import record
 from roadload_service.datasets import catalog
 from roadload_service.datasets.models import DatasetVersion, Region
 from roadload_service.datasets.service import create_dataset_version
-from roadload_service.db import utcnow
+from roadload_service.db import run_transaction, utcnow
 from roadload_service.estimations.models import Estimation
 from roadload_service.faults import crash_point
 from roadload_service.jobs import service as jobs
@@ -70,7 +70,6 @@ from roadload_service.vehicles.models import Vehicle as VehicleRow
 log = logging.getLogger(__name__)
 
 SessionFactory = sessionmaker[Session]
-_T = TypeVar("_T")
 
 ESTIMATION_DIR = "estimations"
 """Sub-directory of the data directory holding the estimated profiles, one ``.npz`` each."""
@@ -102,26 +101,8 @@ class _Cancelled(Exception):
     """Raised from the progress callback when the job's cancel flag is set."""
 
 
-def _transaction(
-    session_factory: SessionFactory, work: Callable[[Session], _T], *, tries: int = 30
-) -> _T:
-    """Run ``work`` in a new session and commit, retrying when the database is busy.
-
-    A short unit of work of its own: SQLite's "database is locked" for a snapshot that turned
-    stale, or a PostgreSQL deadlock, is transient, so the whole unit runs again.
-    """
-    for attempt in range(tries):
-        with session_factory() as session:
-            try:
-                value = work(session)
-                session.commit()
-                return value
-            except OperationalError:
-                session.rollback()
-                if attempt == tries - 1:
-                    raise
-        time.sleep(min(0.5, 0.02 * 2**attempt))
-    raise AssertionError("unreachable")
+# Every unit of work of a worker is short and retried as a whole (db.run_transaction).
+_transaction = run_transaction
 
 
 # -- creation -----------------------------------------------------------------------------------
