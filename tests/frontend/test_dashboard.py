@@ -209,7 +209,7 @@ def test_campaigns_for_a_and_b_from_the_form(session: Session, server: Server) -
 
 def test_results_drill_down_and_downloads(session: Session, server: Server) -> None:
     if "A" not in STATE:
-        pytest.skip("needs the campaigns of test_campaigns_for_a_and_b_from_the_form")
+        pytest.fail("missing the campaigns of test_campaigns_for_a_and_b_from_the_form")
     page = session.page()
     sign_in(page, "admin", ADMIN_PASSWORD)
     page.goto(f"/#/campaigns/{STATE['A']}")
@@ -244,7 +244,7 @@ def test_results_drill_down_and_downloads(session: Session, server: Server) -> N
 
 def test_tyre_variant(session: Session, server: Server) -> None:
     if "A" not in STATE:
-        pytest.skip("needs the campaigns of test_campaigns_for_a_and_b_from_the_form")
+        pytest.fail("missing the campaigns of test_campaigns_for_a_and_b_from_the_form")
     page = session.page()
     sign_in(page, "admin", ADMIN_PASSWORD)
     page.goto(f"/#/campaigns/{STATE['A']}")
@@ -268,7 +268,7 @@ def test_tyre_variant(session: Session, server: Server) -> None:
 
 def test_compare_with_the_life_plot(session: Session, server: Server) -> None:
     if "A kt" not in STATE:
-        pytest.skip("needs the campaigns of the earlier tests")
+        pytest.fail("missing the campaigns of the earlier tests")
     page = session.page()
     sign_in(page, "admin", ADMIN_PASSWORD)
     page.goto("/#/compare")

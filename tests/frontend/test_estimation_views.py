@@ -214,7 +214,7 @@ def test_upload_map_estimate_and_accept(session: Session, server: Server, setup:
 
 def test_a_viewer_sees_no_write_controls(session: Session, setup: Any) -> None:
     if "estimation" not in STATE:
-        pytest.skip("needs the estimation of test_upload_map_estimate_and_accept")
+        pytest.fail("missing the estimation of test_upload_map_estimate_and_accept")
     viewer = session.page()
     sign_in(viewer, *VIEWER)
     pages = [
@@ -248,7 +248,7 @@ def test_admin_makes_a_version_from_accepted_estimations(
     session: Session, server: Server, setup: Any
 ) -> None:
     if "estimation" not in STATE:
-        pytest.skip("needs the estimation of test_upload_map_estimate_and_accept")
+        pytest.fail("missing the estimation of test_upload_map_estimate_and_accept")
     region, est = setup["region"], STATE["estimation"]
     page = session.page()
     sign_in(page, "admin", ADMIN_PASSWORD)
