@@ -217,3 +217,6 @@ def sign_in(page: Any, username: str, password: str) -> None:
     page.get_by_label("Password").fill(password)
     page.get_by_role("button", name="Sign in").click()
     page.get_by_role("navigation", name="Main").wait_for()
+    # The first page (the campaign list) is drawn: a navigation the test makes next does not
+    # race it.
+    page.locator("main h1").first.wait_for()

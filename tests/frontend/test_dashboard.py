@@ -74,6 +74,10 @@ def _run_from_form(page: Any, name: str, region: str, server: Server) -> int:
     """Fill the campaign form, start it, and follow the bar to the end; return the id."""
     page.goto("/#/campaigns/new")
     page.get_by_role("heading", name="New campaign").wait_for()
+    # The form is complete once its versions are listed (fetched after it is drawn).
+    page.locator("select[name=dataset_version_id] option", has_text="v1").first.wait_for(
+        state="attached"
+    )
     # The paper's settings are the defaults.
     assert page.get_by_label("Simulated customers N").input_value() == "50"
     assert page.get_by_label("Profile length L (km)").input_value() == "20"

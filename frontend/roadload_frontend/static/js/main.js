@@ -108,6 +108,7 @@ async function route() {
   for (const fn of leaving) fn();
   leaving = [];
   const mine = ++current;
+  routed = location.hash;
   const hash = location.hash || "#/campaigns";
   for (const [pattern, view, section, adminOnly] of ROUTES) {
     const m = hash.match(pattern);
@@ -173,7 +174,10 @@ async function start() {
   await route();
 }
 
+let routed = null; // the hash of the latest navigation
 window.addEventListener("hashchange", () => {
-  if (ctx) route();
+  // A hash set twice in a row (the first route's redirect landing after a link) would render
+  // the same page again and drop what was typed into it; ctx.go refreshes on purpose instead.
+  if (ctx && location.hash !== routed) route();
 });
 start();
