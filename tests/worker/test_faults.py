@@ -276,6 +276,9 @@ def test_kill_of_the_pool_process_running_a_chunk(
     wait_chunk_running(setup, campaign.id, worker)
     victim = busy_pool_child(worker)
     assert victim in children(worker.process.pid)
+    # Measuring which process is busy takes a while, during which the chunk may have ended:
+    # kill only while one runs (one pool process: it is the victim's), so the kill is mid-chunk.
+    wait_chunk_running(setup, campaign.id, worker)
     os.kill(victim, signal.SIGKILL)
     wait_gone(victim)
     killed_at = time.monotonic()
