@@ -61,9 +61,11 @@ PROBE: dict[str, Any] = {
     "virtual_customers": 500,
     "bootstrap_replicates": 100,
 }
-BUSY_MARGIN = 6.0
+BUSY_MARGIN = 25.0
 """The busy campaign is sized for this many times the window (plus start-up) at the probe's
 throughput; it is cancelled when the window ends, so a generous size costs nothing."""
+CHUNK_S = 4.0
+"""The busy campaign's chunk time at the probe's throughput, s."""
 
 
 @dataclass
@@ -338,19 +340,22 @@ def test_reads_under_load_idle_and_busy(service: Service) -> None:
         print(idle.line(), flush=True)
         _drain(http, paths)
 
-        # The busy campaign: the probe's throughput (an underestimate: the probe is mostly
-        # fixed costs) times BUSY_MARGIN windows, in chunks short enough that the cancel at
-        # the end takes effect within seconds.
+        # The busy campaign: many short chunks rather than a few long ones. Each chunk is sized
+        # for about CHUNK_S at the probe's throughput, which underestimates the workers (the
+        # probe is mostly fixed costs: one CI run finished a campaign sized for 6 windows
+        # within one), so the cancel at the end takes effect within a chunk; the chunk count
+        # covers BUSY_MARGIN windows (plus start-up) on both pool processes at that rate.
         per_s = _samples(PROBE) / probe_s
         n = 1000
-        per_km = _samples({"simulations_per_situation": n, "profile_length_km": 1.0})
-        length_km = max(1.0, round(per_s * BUSY_MARGIN * (SECONDS + 10) / per_km, 1))
+        chunk = max(1, math.ceil(n / (2 * BUSY_MARGIN * (SECONDS + 10) / CHUNK_S)))
+        per_km = _samples({"simulations_per_situation": chunk, "profile_length_km": 1.0})
+        length_km = max(0.5, round(per_s * CHUNK_S / per_km, 1))
         body = {
             "simulations_per_situation": n,
             "profile_length_km": length_km,
             "virtual_customers": 500,
             "bootstrap_replicates": 100,
-            "chunk_size": 50,
+            "chunk_size": chunk,
         }
         busy_id = _campaign(http, body)
         wait_for(
@@ -367,8 +372,8 @@ def test_reads_under_load_idle_and_busy(service: Service) -> None:
     report = [
         f"open-loop load: {RATE:g} requests/s for {SECONDS:g} s, {len(paths)} read paths, "
         f"embedded setup, worker concurrency 2; probe campaign {probe_s:.1f} s; busy "
-        f"campaign N={n}, L={length_km:g} km ({after['status']} at {after['progress']:.0%} "
-        "when the window ended); submissions took "
+        f"campaign N={n}, L={length_km:g} km, chunks of {chunk} ({after['status']} at "
+        f"{after['progress']:.0%} when the window ended); submissions took "
         + ", ".join(f"{t:.1f} s" for t in submit_times_s),
         "alone: " + ", ".join(f"{p.removeprefix(API)} {ms:.1f} ms" for p, ms in alone.items()),
         f"mean service time alone {sum(alone.values()) / len(alone):.1f} ms: the API's "
