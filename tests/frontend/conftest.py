@@ -56,6 +56,26 @@ class Server:
     def logs(self) -> str:
         return f"{self.api.tail()}\n{self.worker.tail()}"
 
+    def brief_logs(self, lines: int = 25) -> str:
+        """The last API calls (static files and the start-up banner left out) and worker lines.
+
+        What a failure message needs, short enough that a CI report keeps all of it.
+        """
+        calls = [
+            line
+            for line in self.api.text().splitlines()
+            if "/api/v1/" in line or "ERROR" in line or "Traceback" in line
+        ]
+        work = [
+            line
+            for line in self.worker.text().splitlines()
+            if line.startswith("[") or "Error" in line
+        ]
+        return (
+            "--- last API calls ---\n" + "\n".join(calls[-lines:])
+            + "\n--- last worker lines ---\n" + "\n".join(work[-lines:])
+        )
+
     def client(self) -> httpx.Client:
         return httpx.Client(base_url=self.base_url, timeout=30.0)
 

@@ -95,14 +95,31 @@ def _run_from_form(page: Any, name: str, region: str, server: Server) -> int:
     if name == "A-morning":
         _assert_labelled(page)
         screenshot(page, "campaign-form")
-    page.get_by_role("button", name="Start campaign").click()
+
+    def failure(what: str, exc: Exception) -> AssertionError:
+        # What the form shows next to its fields and button, and what the server did: short,
+        # so that a CI report keeps all of it.
+        errors = page.locator("main .error").all_inner_texts()
+        return AssertionError(
+            f"{what}: {type(exc).__name__}: {str(exc).splitlines()[0]}\n"
+            f"errors shown: {[e for e in errors if e]}\nurl: {page.url}\n"
+            f"{server.brief_logs()}"
+        )
+
+    def is_submission(response: Any) -> bool:
+        return response.request.method == "POST" and response.url.endswith("/api/v1/campaigns")
+
     try:
-        page.get_by_role("heading", name="Campaign #").wait_for(timeout=60_000)
-    except Exception as exc:  # say what the page showed instead, and what the server did
-        shown = page.locator("main").inner_text()[:2000]
-        raise AssertionError(
-            f"no campaign page after Start: {exc}\n--- page ---\n{shown}\n{server.logs()}"
-        ) from None
+        with page.expect_response(is_submission, timeout=60_000) as submitted:
+            page.get_by_role("button", name="Start campaign").click()
+    except Exception as exc:
+        raise failure("no answer to POST /campaigns within 60 s of Start", exc) from None
+    answer = submitted.value
+    assert answer.status == 202, f"POST /campaigns: {answer.status} {answer.text()}"
+    try:
+        page.get_by_role("heading", name="Campaign #").wait_for(timeout=30_000)
+    except Exception as exc:
+        raise failure(f"no campaign page after a 202 ({answer.text()})", exc) from None
     campaign_id = int(page.url.rsplit("/", 1)[1])
     return campaign_id
 
