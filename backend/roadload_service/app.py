@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from fastapi import APIRouter, FastAPI
+from fastapi.middleware.cors import CORSMiddleware
 from sqlalchemy import Engine
 
 from roadload_service.api.bodies import BodyLimitMiddleware
@@ -110,6 +111,19 @@ def create_app(settings: Settings | None = None, *, engine: Engine | None = None
         redoc_url=None,
     )
     app.add_middleware(BodyLimitMiddleware, exempt=_streams_its_body)
+    if settings.cors_origins:
+        # Added last, so outermost: a preflight is answered before any other middleware.
+        # Credentials stay off: a page of another origin may send a bearer token or an API
+        # key it holds, never ride on the dashboard's session cookie.
+        app.add_middleware(
+            CORSMiddleware,
+            allow_origins=settings.cors_origins,
+            allow_credentials=False,
+            allow_methods=["GET", "HEAD", "POST", "PATCH", "DELETE"],
+            allow_headers=["Authorization", "X-API-Key", "Content-Type", "Idempotency-Key"],
+            expose_headers=["Location", "Retry-After", "Content-Disposition"],
+            max_age=600,
+        )
     app.state.settings = settings
     app.state.engine = engine
     app.state.sessionmaker = session_factory(engine)

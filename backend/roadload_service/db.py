@@ -124,8 +124,15 @@ def create_db_engine(settings: Settings, **kwargs: Any) -> Engine:
     short: one holding the write lock while it computes makes every other writer wait.
     """
     url = make_url(settings.database_url)
+    in_memory = _is_sqlite(url) and (not url.database or url.database == ":memory:")
+    if "poolclass" not in kwargs and not in_memory:
+        # The queue pool of a file or server database: bounded, and quick to say it is
+        # exhausted (the API turns its timeout into a 503).
+        kwargs.setdefault("pool_size", settings.database_pool_size)
+        kwargs.setdefault("max_overflow", settings.database_max_overflow)
+        kwargs.setdefault("pool_timeout", settings.database_pool_timeout_s)
     if _is_sqlite(url):
-        if url.database and url.database != ":memory:":
+        if not in_memory and url.database:
             Path(url.database).parent.mkdir(parents=True, exist_ok=True)
         engine = create_engine(url, **kwargs)
         timeout = int(settings.sqlite_busy_timeout_ms)

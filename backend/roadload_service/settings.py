@@ -4,8 +4,9 @@ from __future__ import annotations
 
 from functools import lru_cache
 from pathlib import Path
+from urllib.parse import urlsplit
 
-from pydantic import Field, SecretStr, model_validator
+from pydantic import Field, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 
@@ -48,6 +49,16 @@ class Settings(BaseSettings):
         Job submissions per user and minute (bursts up to as many); 0: no limit.
     sqlite_busy_timeout_ms : int
         How long a SQLite connection waits for a lock before failing, ms.
+    database_pool_size, database_max_overflow : int
+        Connections each process keeps open, and how many more it may open under load.
+    database_pool_timeout_s : float
+        How long a request waits for a free connection before the API answers 503 with
+        ``Retry-After``, s: a saturated server says so within seconds instead of holding the
+        client for SQLAlchemy's default 30 s.
+    cors_origins : list of str
+        Origins (``https://host[:port]``) whose pages may call the API from a browser with a
+        bearer token or API key. Empty (the default): no cross-origin access at all. Cookies
+        are never honoured cross-origin, so the dashboard's session cannot be used from them.
     secret_key : pydantic.SecretStr or None
         Key signing session and bearer tokens (HS256). When unset, one is generated on first
         start and kept in ``data_dir/secret_key`` (mode 0600), so restarts keep sessions valid.
@@ -74,9 +85,32 @@ class Settings(BaseSettings):
     login_rate_per_minute: int = Field(default=100, ge=0)
     submit_rate_per_minute: int = Field(default=120, ge=0)
     sqlite_busy_timeout_ms: int = Field(default=30_000, ge=0)
+    database_pool_size: int = Field(default=5, gt=0)
+    database_max_overflow: int = Field(default=10, ge=0)
+    database_pool_timeout_s: float = Field(default=5.0, gt=0)
+    cors_origins: list[str] = Field(default_factory=list)
     secret_key: SecretStr | None = None
     access_token_minutes: int = Field(default=12 * 60, gt=0)
     cookie_secure: bool = False
+
+    @field_validator("cors_origins")
+    @classmethod
+    def _exact_origins(cls, origins: list[str]) -> list[str]:
+        # An origin is compared as a string: "*", a path or a trailing slash would either open
+        # the API to every page or silently match none, so they are refused at start-up.
+        for origin in origins:
+            parts = urlsplit(origin)
+            if (
+                parts.scheme not in ("http", "https")
+                or not parts.netloc
+                or parts.path
+                or parts.query
+                or parts.fragment
+            ):
+                raise ValueError(
+                    f"cors_origins: {origin!r} is not an origin like https://host[:port]"
+                )
+        return origins
 
     @model_validator(mode="after")
     def _fill_defaults(self) -> Settings:

@@ -150,7 +150,20 @@ async def _database_unavailable(request: Request, exc: Exception) -> JSONRespons
     # A lost connection or an exhausted SQLite busy timeout is the server's state, not a bug:
     # 503 tells clients to retry. The driver's message may name hosts, so it is only logged.
     logger.warning("database error on %s %s: %s", request.method, request.url.path, exc)
-    return problem_response(503, "the database is unavailable; retry later")
+    return problem_response(
+        503, "the database is unavailable; retry later", headers={"Retry-After": "2"}
+    )
+
+
+async def _pool_exhausted(request: Request, exc: Exception) -> JSONResponse:
+    # Every connection of the pool is busy for longer than its timeout: the server is
+    # saturated, not broken, and says so quickly (settings.database_pool_timeout_s).
+    logger.warning("no free database connection on %s %s", request.method, request.url.path)
+    return problem_response(
+        503,
+        "the server is busy: no database connection became free in time; retry shortly",
+        headers={"Retry-After": "1"},
+    )
 
 
 async def _overflow(request: Request, exc: Exception) -> JSONResponse:
@@ -176,6 +189,6 @@ def install_problem_handlers(app: FastAPI) -> None:
     app.add_exception_handler(RequestValidationError, _request_validation_error)
     app.add_exception_handler(OperationalError, _database_unavailable)
     # No free connection in the pool within its timeout: the server is saturated, not broken.
-    app.add_exception_handler(PoolTimeoutError, _database_unavailable)
+    app.add_exception_handler(PoolTimeoutError, _pool_exhausted)
     app.add_exception_handler(OverflowError, _overflow)
     app.add_exception_handler(Exception, _unexpected_error)
