@@ -6,7 +6,10 @@ random-walk prior ``u[k+1] = u[k] + η[k]`` (variance S)::
     Aa = [[Ad, Bd], [0, 1]]      Ca = [C D] (rows of the measured channels)    Qa = diag(Q, S)
 
 with the paper's zero-order hold ``Ad = e^(AΔt)``, ``Bd = (Ad − I) A⁻¹ B`` (METHOD.md §4 says the
-filter may keep it; the load simulation uses a first-order hold). Each step predicts
+filter may keep it; the load simulation uses a first-order hold). When the channels see the road's
+absolute level (sprung displacement among them) the road is taken linear between samples instead:
+its increment also drives the vehicle within the step (``Qa`` gains the term ``S g gᵀ``,
+``g = [Γ₂; 1]``; see `KalmanTuning`). Each step predicts
 ``x̂ = Aa x̂``, ``P = Aa P Aaᵀ + Qa`` and corrects with the gain
 ``M = P Caᵀ (Ca P Caᵀ + R)⁻¹``: ``x̂ += M (y − Ca x̂)``, ``P −= M Ca P`` (B.7–B.11).
 
@@ -132,6 +135,22 @@ class KalmanTuning:
     high-pass at the spatial frequency ``nc`` whatever the speed and rate, so the estimate keeps
     every wavelength of the trusted band (−1 % of PSD at 0.05 m⁻¹ for nc = 0.005 m⁻¹) while P
     stays bounded and a steady-state gain exists.
+
+    Hold of the road between samples. With the pseudo-measurement (the paper's three sensors)
+    the filter keeps the paper's zero-order hold: the road increment η enters ``u`` only. When
+    the channels see the offset (sprung displacement among them) the road is linear between
+    samples, as a continuous road is and as the load simulation assumes:
+    ``x[k+1] = Ad x[k] + Bd u[k] + Γ₂ η[k]`` with Γ₂ the first-order-hold term of `discretize`,
+    so ``Qa = diag(Q, 0) + S g gᵀ``, ``g = [Γ₂; 1]`` (``Aa`` and ``Ca`` unchanged). Under the
+    zero-order hold the wheel accelerometer's direct term ``kt/mt u[k]`` runs half a sample ahead
+    of the state (METHOD.md §4); an absolute zs channel pins the road's level, so the filter fits
+    that inconsistency at the body mode: on the exact continuous car, noise-free, it read
+    0.87–0.93 of the road's PSD at 0.05–0.1 m⁻¹ (50 km/h), and 1.00 with the linear road. With
+    three sensors the linear road is not used: it is the sampled continuous-time filter, which
+    with the pseudo-measurement loses 34 % of the band's PSD at 25 km/h on the exact car (a road
+    increment spread over the step is partly indistinguishable from the unobservable common
+    offset); the zero-order hold's step in ``u``, seen at once by the wheel accelerometer, ties
+    the road to the tyre force instead, and reads 0.95–1.01 of it there.
     """
 
     sensor_noise: Mapping[str, float] = field(default_factory=lambda: dict(DEFAULT_SENSOR_NOISE))
@@ -196,7 +215,8 @@ class AugmentedModel:
     ca : numpy.ndarray, shape (m, 5)
         ``[C D]`` rows of the measured channels, then the drift pseudo-measurement if used.
     qa : numpy.ndarray, shape (5, 5)
-        ``diag(Q, S)``.
+        ``diag(Q, S)`` with ``road_hold == "zoh"``; ``diag(Q, 0) + S g gᵀ``, ``g = [Γ₂; 1]``,
+        with ``road_hold == "foh"`` (the road increment also moves the vehicle within the step).
     r : numpy.ndarray, shape (m, m)
         Measurement noise covariance.
     channels : tuple of str
@@ -205,6 +225,10 @@ class AugmentedModel:
         Sample interval, s.
     speed_m_s : float
         Speed the speed-dependent terms were sized for, m/s.
+    road_hold : str
+        How the road moves between samples: ``"zoh"`` held (the paper's form, used with the
+        drift pseudo-measurement) or ``"foh"`` linear (used when the channels see the offset);
+        see `KalmanTuning` Notes.
     """
 
     aa: FloatArray
@@ -214,6 +238,7 @@ class AugmentedModel:
     channels: tuple[str, ...]
     dt: float
     speed_m_s: float
+    road_hold: str = "zoh"
 
     @property
     def pseudo(self) -> bool:
@@ -387,7 +412,21 @@ def augmented_model(
     b_s = np.array([1.0 / ms, -1.0 / mt, 0.0, 0.0, 0.0])
     per_step = dt / (2.0 * car.modes().wheel_hop_hz)
     qa = (tuning.model_error * sigma_fs) ** 2 * per_step * np.outer(b_s, b_s)
-    qa[4, 4] = 2.0 * math.pi**2 * s0 * n0**2 * v * dt
+    road_step = 2.0 * math.pi**2 * s0 * n0**2 * v * dt
+    if use_pseudo:
+        # the paper's zero-order hold: the road holds over the step, its increment enters u only
+        road_hold = "zoh"
+        qa[4, 4] = road_step
+    else:
+        # a road linear between samples (the physical, continuous road; what the load simulation
+        # assumes): x[k+1] = Ad x[k] + Bd u[k] + Γ₂ (u[k+1] − u[k]), so the increment η also moves
+        # the vehicle within the step by Γ₂ η (mostly the wheel velocity: kt/mt · Δt/2 ≈ 5 (m/s)/m
+        # at 500 Hz).
+        # Without it the wheel accelerometer's direct term kt/mt u[k] runs half a sample ahead of
+        # the state, and an absolute zs channel turns that into a body-mode loss (KalmanTuning)
+        road_hold = "foh"
+        g = np.concatenate([discretize(car, dt, hold="foh").state_shift, [1.0]])
+        qa += road_step * np.outer(g, g)
     return AugmentedModel(
         aa=aa,
         ca=np.array(ca_rows),
@@ -396,6 +435,7 @@ def augmented_model(
         channels=tuple(names),
         dt=float(dt),
         speed_m_s=v,
+        road_hold=road_hold,
     )
 
 

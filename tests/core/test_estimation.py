@@ -153,13 +153,13 @@ def test_round_trip_three_sensors_filter_s0_within_15_percent() -> None:
     assert worst <= 0.15, report
 
 
-@pytest.mark.xfail(
-    reason="measured: worst case −10.1 % (θ = 0.8, 50 km/h) against the ±10 % line; "
-    "the smoother meets it (docs/estimation.md)",
-    strict=True,  # a pass means the line is met: update the issue and drop the mark
-)
 def test_round_trip_four_sensors_filter_s0_within_10_percent() -> None:
-    """With sprung displacement as a fourth channel, default filter: ±10 % (not met, see xfail)."""
+    """With sprung displacement as a fourth channel, default filter: ±10 % (the acceptance line).
+
+    Measured worst case −5.9 % (θ = 0.8, 50 km/h) with the road linear between samples, which the
+    filter uses when the channels see the road's level (docs/estimation.md); −10.1 % before, with
+    the zero-order hold.
+    """
     worst, report = _round_trip(FOUR, smoother=False)
     assert worst <= 0.10, report
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -21,6 +22,7 @@ from roadload._quarter_car import simulate
 
 CAR = DEFAULT_VEHICLE.quarter_car("0%")
 THREE = ("suspension_travel", "sprung_acceleration", "unsprung_acceleration")
+FOUR = (*THREE, "sprung_displacement")
 DT = 0.002
 SPEED = 50.0 / 3.6
 
@@ -113,3 +115,83 @@ def test_road_prior_is_the_iso_random_walk() -> None:
     walk = np.cumsum(rng.standard_normal(400_000)) * math.sqrt(expected / (SPEED * DT) * dx)
     # 20 km of walk; S0 from the 0.05–1 m⁻¹ fit: ±5 % covers the Welch scatter of 20 km (≈ 1 %)
     assert fit_s0(walk, dx).s0 == pytest.approx(tuning.road_prior_s0_m3, rel=0.05)
+
+
+def _four_sensor_responses(n: int, seed: int) -> dict[str, np.ndarray]:
+    rng = np.random.default_rng(np.random.SeedSequence(seed))
+    road = np.cumsum(rng.standard_normal(n)) * 3e-4
+    y = simulate(CAR, road, SPEED * DT, SPEED, outputs=FOUR)
+    y += 0.01 * y.std(axis=0) * rng.standard_normal(y.shape)
+    return {name: y[:, j] - y[:, j].mean() for j, name in enumerate(FOUR)}
+
+
+def test_four_sensor_steady_state_matches_step_by_step_numpy_loop() -> None:
+    """The fast path with the linear-road Qa (full, not diagonal) is the equations (B.7–B.11)."""
+    n = 20_000
+    responses = _four_sensor_responses(n, 14)
+    kf = RoadKalmanFilter(CAR, DT, FOUR)
+    (g,) = np.unique(kf.grid_index(SPEED))
+    model = kf.model(int(g))
+    assert model.road_hold == "foh" and not model.pseudo
+    fast = kf.run(responses, SPEED).road
+    ref = kalman_filter_reference(
+        kf.measurement_matrix(responses), model, p0=kf.steady(int(g)).p_filt
+    )[:, 4]
+    rms = float(np.sqrt(np.mean((ref - ref.mean()) ** 2)))
+    assert np.max(np.abs(fast - ref)) <= 1e-6 * rms
+    tv = kf.run(responses, SPEED, time_varying=True).road
+    # the time-varying filter starts from another covariance; with zs measured it converges fast
+    assert np.max(np.abs(tv[n // 2 :] - fast[n // 2 :])) <= 1e-6 * rms
+
+
+def test_road_hold_follows_the_drift_treatment() -> None:
+    """Zero-order hold with the pseudo-measurement; the linear road when the offset is seen."""
+    three = augmented_model(CAR, DT, THREE, SPEED)
+    four = augmented_model(CAR, DT, FOUR, SPEED)
+    assert three.road_hold == "zoh"
+    assert np.count_nonzero(three.qa[4, :4]) == 0
+    assert four.road_hold == "foh"
+    # the increment's within-step push on the wheel velocity: ≈ kt/mt · Δt/2 per metre of road
+    push = four.qa[1, 4] / four.qa[4, 4]
+    kt_mt = CAR.tyre_stiffness_n_per_m / CAR.unsprung_mass_kg
+    assert push == pytest.approx(kt_mt * DT / 2, rel=0.05)
+    np.testing.assert_allclose(four.aa, three.aa)
+    assert four.qa[4, 4] == pytest.approx(three.qa[4, 4], rel=1e-12)
+
+
+def _band_transfer(model_qa_override: bool, speed_m_s: float) -> np.ndarray:
+    """|û/u|² of the steady four-sensor filter on the exact continuous car, over 0.05–1 m⁻¹."""
+    kf = RoadKalmanFilter(CAR, DT, FOUR)
+    (g,) = np.unique(kf.grid_index(speed_m_s))
+    model = kf.model(int(g))
+    if model_qa_override:
+        # the paper's zero-order hold: the road increment enters u only
+        qa = model.qa.copy()
+        qa[4, :4] = qa[:4, 4] = 0.0
+        qa[:4, :4] = augmented_model(CAR, DT, THREE, model.speed_m_s).qa[:4, :4]
+        model = dataclasses.replace(model, qa=qa, road_hold="zoh")
+    ss = steady_state(model)
+    f = np.geomspace(0.05, 1.0, 60) * speed_m_s
+    h_y = CAR.frequency_response(f)  # continuous: the road is a smooth function of time
+    rows = [0, 1, 2, 3]  # FOUR in OUTPUTS order: travel, zs, z̈s, z̈t
+    out = np.empty(f.size)
+    for i, fi in enumerate(f):
+        z = np.exp(2j * math.pi * fi * DT)
+        tf = np.linalg.solve(np.eye(5) - ss.transition / z, ss.gain)
+        out[i] = abs(tf[4] @ h_y[i, rows]) ** 2
+    return out
+
+
+@pytest.mark.parametrize("speed_kmh", [25.0, 50.0, 90.0])
+def test_four_sensor_filter_passes_the_band_on_the_exact_car(speed_kmh: float) -> None:
+    """The cause of the former −10 % (docs/estimation.md): the zero-order hold, not the tuning.
+
+    On the nominal continuous car without noise, the four-sensor filter with the linear road
+    passes the band's PSD within 1 %; the same filter with the zero-order hold reads as little
+    as 0.87–0.92 of it near the body mode (the wheel accelerometer's direct term runs half a
+    sample ahead of the state, and the absolute zs channel makes the filter fit that).
+    """
+    linear = _band_transfer(False, speed_kmh / 3.6)
+    held = _band_transfer(True, speed_kmh / 3.6)
+    assert np.all(np.abs(linear - 1.0) <= 0.01)
+    assert np.min(held) < 0.95
