@@ -4,9 +4,9 @@ Alembic's env and the tests import this module; code elsewhere imports models fr
 package (``roadload_service.datasets.models`` and so on).
 """
 
-from roadload_service.api.models import IdempotencyKey
+from roadload_service.api.models import IdempotencyKey, RateBucket
 from roadload_service.audit.models import AuditEntry
-from roadload_service.auth.models import ApiKey, KeyScope, Role, User
+from roadload_service.auth.models import ApiKey, KeyScope, RevokedToken, Role, User
 from roadload_service.campaigns.models import (
     Campaign,
     CampaignChunk,
@@ -47,7 +47,9 @@ __all__ = [
     "JobStatus",
     "KeyScope",
     "Measurement",
+    "RateBucket",
     "Region",
+    "RevokedToken",
     "RoadTypeStatsRow",
     "Role",
     "UsageRow",

@@ -7,6 +7,9 @@ campaign was cancelled or deleted, a temporary file of an atomic write. None is 
 the sweeper deletes them once they are older than a threshold, so a file whose row is being
 committed right now (or an upload still streaming) is never touched. The workers' reaper thread
 runs it; ``roadload db sweep`` runs it once.
+
+Each run also deletes rows that have outlived their use: revocations of tokens that have expired
+anyway, and rate-limit buckets that are full again (`purge_expired_rows`).
 """
 
 from __future__ import annotations
@@ -19,8 +22,11 @@ from pathlib import Path
 from sqlalchemy import select
 from sqlalchemy.orm import Session, sessionmaker
 
+from roadload_service.api.limits import purge_idle_buckets
+from roadload_service.auth.service import purge_expired_revocations
 from roadload_service.campaigns.models import Campaign, CampaignChunk
 from roadload_service.campaigns.storage import CAMPAIGN_DIR
+from roadload_service.db import run_transaction
 from roadload_service.jobs import service as jobs
 from roadload_service.jobs.models import Job
 from roadload_service.measurements.models import Measurement
@@ -51,6 +57,24 @@ def _remove(path: Path) -> int:
     return 1
 
 
+def purge_expired_rows(session_factory: sessionmaker[Session]) -> dict[str, int]:
+    """Delete expired token revocations and idle rate buckets, in one short transaction.
+
+    Returns
+    -------
+    dict
+        Rows deleted: ``revocations``, ``rate_buckets``.
+    """
+
+    def purge(session: Session) -> dict[str, int]:
+        return {
+            "revocations": purge_expired_revocations(session),
+            "rate_buckets": purge_idle_buckets(session),
+        }
+
+    return run_transaction(session_factory, purge)
+
+
 def sweep_orphans(
     session_factory: sessionmaker[Session], settings: Settings, *, min_age_s: float
 ) -> dict[str, int]:
@@ -71,6 +95,12 @@ def sweep_orphans(
         Counts removed: ``temporary`` files, ``measurements`` without a row, ``chunks``
         without a row of a finished campaign, ``campaign_dirs`` without a campaign.
     """
+    try:
+        purged = purge_expired_rows(session_factory)
+        if any(purged.values()):
+            log.info("sweeper: purged %s", purged)
+    except Exception:  # a failed purge must not keep the files from being swept
+        log.exception("sweeper: purging expired rows failed")
     cutoff = time.time() - min_age_s
     report = {"temporary": 0, "measurements": 0, "chunks": 0, "campaign_dirs": 0}
     root = settings.data_dir

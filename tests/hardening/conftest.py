@@ -34,16 +34,21 @@ admin = api.admin
 def limited_app(
     app: FastAPI, settings: Settings, engine: Engine
 ) -> Iterator[Callable[..., api.StrictClient]]:
-    """Return a factory of clients of an app with some limits changed.
+    """Return a factory of clients of fresh apps with some limits changed.
 
-    ``limited_app(login_rate_per_minute=3)`` is a client of a fresh app (fresh rate buckets)
-    on the seeded test database.
+    ``limited_app(login_rate_per_minute=3)`` is a client of a new app (another API process's
+    worth of state) on the seeded test database; ``client_address="10.0.0.7"`` makes it
+    connect from that address. The rate buckets live in that database, so they outlive an app:
+    tests give their buckets keys of their own (a fresh address or user).
     """
     clients: list[api.StrictClient] = []
 
-    def make(**limits: Any) -> api.StrictClient:
+    def make(client_address: str | None = None, **limits: Any) -> api.StrictClient:
         changed = settings.model_copy(update=limits)
-        test_client = api.StrictClient(create_app(changed, engine=engine))
+        extra: dict[str, Any] = {}
+        if client_address is not None:
+            extra["client"] = (client_address, 50000)
+        test_client = api.StrictClient(create_app(changed, engine=engine), **extra)
         test_client.__enter__()
         clients.append(test_client)
         return test_client

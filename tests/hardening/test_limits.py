@@ -7,24 +7,32 @@ the campaign service), so no campaign is run and no worker is needed.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
+import secrets
+import threading
+import time
+import uuid
 from collections.abc import Callable
+from datetime import UTC, datetime
 from typing import Any, get_type_hints
 
 import pytest
 from fastapi import FastAPI
-from sqlalchemy import Engine, update
+from sqlalchemy import Engine, select, update
 from sqlalchemy.orm import Session
 
 from roadload import N_SITUATIONS
 from roadload_service.api.deps import Page
 from roadload_service.api.limits import (
     ACTIVE_JOBS_RETRY_AFTER_S,
-    MAX_TRACKED_KEYS,
     TokenBucket,
     campaign_samples,
+    purge_idle_buckets,
+    username_key,
 )
+from roadload_service.api.models import RateBucket
 from roadload_service.app import iter_routes
 from roadload_service.campaigns import service as campaigns
 from roadload_service.jobs.models import Job, JobKind, JobStatus
@@ -71,46 +79,147 @@ def retry_after(response: Any) -> int:
 # -- the token bucket ---------------------------------------------------------------------------
 class FakeClock:
     def __init__(self) -> None:
-        self.now = 1000.0
+        self.now = time.time()
 
     def __call__(self) -> float:
         return self.now
 
 
-def test_bucket_allows_a_burst_then_refills_at_the_rate() -> None:
+def _bucket(per_minute: int, clock: FakeClock | None = None) -> TokenBucket:
+    # A limiter name of its own per test: the database (and so every bucket) is shared.
+    name = f"t{uuid.uuid4().hex[:10]}"
+    return TokenBucket(name, per_minute, clock=clock) if clock else TokenBucket(name, per_minute)
+
+
+def test_bucket_allows_a_burst_then_refills_at_the_rate(engine: Engine) -> None:
     clock = FakeClock()
-    bucket = TokenBucket(6, clock=clock)  # one token every 10 s
-    assert [bucket.take("a") for _ in range(6)] == [0.0] * 6
-    assert bucket.take("a") == pytest.approx(10.0)
-    clock.now += 4.0
-    assert bucket.take("a") == pytest.approx(6.0)  # refused requests take nothing
-    clock.now += 6.0
-    assert bucket.take("a") == 0.0
-    assert bucket.take("a") > 0
-    assert bucket.take("b") == 0.0  # buckets are per key
-    clock.now += 3600.0  # a long pause refills to the burst size, no further
-    assert [bucket.take("a") for _ in range(6)] == [0.0] * 6
-    assert bucket.take("a") > 0
+    bucket = _bucket(6, clock)  # one token every 10 s
+    with Session(engine) as session:
+
+        def take(key: str = "a") -> float:
+            return bucket.take(session, key).get(key, 0.0)
+
+        assert [take() for _ in range(6)] == [0.0] * 6
+        assert take() == pytest.approx(10.0)
+        clock.now += 4.0
+        assert take() == pytest.approx(6.0)  # refused requests take nothing
+        clock.now += 6.0
+        assert take() == 0.0
+        assert take() > 0
+        assert take("b") == 0.0  # buckets are per key
+        clock.now += 3600.0  # a long pause refills to the burst size, no further
+        assert [take() for _ in range(6)] == [0.0] * 6
+        assert take() > 0
 
 
-def test_bucket_of_rate_zero_never_refuses() -> None:
-    bucket = TokenBucket(0)
-    assert all(bucket.take("a") == 0.0 for _ in range(1000))
+def test_bucket_of_rate_zero_never_refuses_nor_writes(engine: Engine) -> None:
+    bucket = _bucket(0)
+    with Session(engine) as session:
+        assert all(bucket.take(session, "a") == {} for _ in range(1000))
+        assert (
+            session.scalar(select(RateBucket).where(RateBucket.key.startswith(bucket.name))) is None
+        )
 
 
-def test_bucket_forgets_idle_keys() -> None:
+def test_buckets_are_taken_all_or_nothing(engine: Engine) -> None:
     clock = FakeClock()
-    bucket = TokenBucket(60, clock=clock)
-    for i in range(MAX_TRACKED_KEYS):
-        bucket.take(f"old{i}")
-    clock.now += 120.0  # every old bucket is full again
-    bucket.take("new")
-    assert len(bucket._buckets) == 1
+    bucket = _bucket(2, clock)
+    with Session(engine) as session:
+        assert bucket.take(session, "full", "empty") == {}
+        assert bucket.take(session, "empty") == {}
+        # "empty" is out: the request is refused and "full" keeps its token.
+        assert list(bucket.take(session, "full", "empty")) == ["empty"]
+        assert bucket.take(session, "full") == {}
+        assert set(bucket.take(session, "full", "empty")) == {"full", "empty"}
+
+
+def test_a_lagging_clock_hands_out_no_extra_tokens(engine: Engine) -> None:
+    # Two API machines whose clocks disagree by a minute share a bucket.
+    ahead, behind = FakeClock(), FakeClock()
+    behind.now = ahead.now - 60.0
+    on_ahead, on_behind = _bucket(3, ahead), _bucket(3, behind)
+    on_behind.name = on_ahead.name
+    with Session(engine) as session:
+        assert [on_ahead.take(session, "k") for _ in range(3)] == [{}] * 3
+        assert on_behind.take(session, "k")  # its clock says "a minute earlier": no refill
+        behind.now += 30.0
+        assert on_behind.take(session, "k")  # still before the last take: none yet
+        ahead.now += 20.0  # the last take was 20 s ago: one token back, not more
+        assert on_ahead.take(session, "k") == {}
+        assert on_ahead.take(session, "k")
+
+
+def test_concurrent_takes_of_one_bucket_grant_exactly_its_tokens(engine: Engine) -> None:
+    clock = FakeClock()  # frozen: no refill while the threads run
+    bucket = _bucket(10, clock)
+    granted: list[bool] = []
+    lock = threading.Lock()
+
+    def client() -> None:
+        with Session(engine) as session:
+            for _ in range(5):
+                ok = bucket.take(session, "shared") == {}
+                with lock:
+                    granted.append(ok)
+
+    threads = [threading.Thread(target=client) for _ in range(6)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    assert len(granted) == 30 and sum(granted) == 10
+
+
+def test_take_refuses_to_run_inside_an_open_transaction(engine: Engine) -> None:
+    with Session(engine) as session:
+        session.execute(select(1))
+        with pytest.raises(RuntimeError, match="no transaction open"):
+            _bucket(5).take(session, "a")
+
+
+def test_idle_buckets_are_purged_and_long_keys_hashed(engine: Engine) -> None:
+    clock = FakeClock()
+    bucket = _bucket(5, clock)
+    long_key = "x" * 500
+    hashed = "sha256:" + hashlib.sha256(f"{bucket.name}:{long_key}".encode()).hexdigest()
+    recent = f"{bucket.name}:recent"
+    with Session(engine) as session:
+        bucket.take(session, long_key)
+        clock.now += 30.0
+        bucket.take(session, "recent")
+        ours = select(RateBucket.key).where(RateBucket.key.in_([hashed, recent]))
+        assert set(session.scalars(ours)) == {hashed, recent}
+        session.commit()
+        # 75 s after the first take: that bucket is full again, the other one is not.
+        purge_idle_buckets(session, datetime.fromtimestamp(clock.now + 45.0, UTC))
+        session.commit()
+        assert set(session.scalars(ours)) == {recent}
+
+
+def test_user_names_are_normalised_before_they_are_hashed() -> None:
+    assert username_key("Alice") == username_key(" ALICE ") == username_key("Ａｌｉｃｅ")
+    assert username_key("alice") != username_key("bob")
+    assert "alice" not in username_key("alice")
 
 
 # -- sign-in rate -------------------------------------------------------------------------------
+def _address() -> str:
+    """A client address of the test's own: the database's buckets outlive a test's app."""
+    return f"10.{secrets.randbelow(250)}.{secrets.randbelow(250)}.{secrets.randbelow(250)}"
+
+
+def _freeze_login_clock(client: StrictClient, clock: FakeClock) -> None:
+    """Give the client's app a login limiter on ``clock`` (same name and rate: same buckets).
+
+    Retry-After is then exact however long the password hashing took.
+    """
+    limiters = client.app.state.limiters  # type: ignore[attr-defined]
+    limiters.login = TokenBucket("login", limiters.login.per_minute, clock=clock)
+
+
 def test_login_rate_is_429_with_retry_after(limited_app: ClientFactory, engineer: Actor) -> None:
-    client = limited_app(login_rate_per_minute=3)
+    client = limited_app(client_address=_address(), login_rate_per_minute=3)
+    _freeze_login_clock(client, FakeClock())
     form = {"username": engineer.user.username, "password": "wrong"}
     for _ in range(2):
         assert_problem(client.post("/api/v1/auth/token", data=form), 401)
@@ -125,6 +234,57 @@ def test_login_rate_is_429_with_retry_after(limited_app: ClientFactory, engineer
         body = refused(response, 429, "too many sign-in attempts")
         assert "3 a minute" in body["detail"] and body["limit"] == 3
         assert retry_after(response) == 20  # one token every 20 s
+
+
+def test_login_bucket_is_shared_by_api_processes(
+    limited_app: ClientFactory, engineer: Actor, other_engineer: Actor
+) -> None:
+    # Two apps on one database: two API processes (or machines) behind a load balancer.
+    address = _address()
+    first = limited_app(client_address=address, login_rate_per_minute=4)
+    second = limited_app(client_address=address, login_rate_per_minute=4)
+    assert first.app is not second.app
+    users = [engineer, other_engineer]  # two users: the address's bucket runs out first
+    for i, client in enumerate([first, second, first, second]):
+        form = {"username": users[i % 2].user.username, "password": "wrong"}
+        assert_problem(client.post("/api/v1/auth/token", data=form), 401)
+    for client in (first, second):
+        form = {"username": engineer.user.username, "password": PASSWORD}
+        body = refused(client.post("/api/v1/auth/token", data=form), 429, f"from {address}")
+        assert body["limit"] == 4
+
+
+def test_login_is_limited_per_user_name_from_any_address(
+    limited_app: ClientFactory, app: FastAPI, engineer: Actor, other_engineer: Actor
+) -> None:
+    clock = FakeClock()
+    clients = [limited_app(client_address=_address(), login_rate_per_minute=3) for _ in range(5)]
+    for client in clients:
+        _freeze_login_clock(client, clock)  # one clock for all: the refill is not waited for
+    name = engineer.user.username
+    for client in clients[:3]:  # a guessing run spread over addresses
+        wrong = {"username": name, "password": "guess"}
+        assert_problem(client.post("/api/v1/auth/token", data=wrong), 401)
+    # A fourth address, a spelling variant of the name, a forged X-Forwarded-For (not trusted:
+    # only uvicorn's --forwarded-allow-ips proxies set the client address): all refused.
+    attempts = [
+        (clients[3], {"username": name, "password": PASSWORD}, {}),
+        (clients[4], {"username": name.upper(), "password": "guess"}, {}),
+        (clients[4], {"username": name, "password": "guess"}, {"X-Forwarded-For": _address()}),
+    ]
+    for client, form, headers in attempts:
+        response = client.post("/api/v1/auth/token", data=form, headers=headers)
+        body = refused(response, 429, "for this user name, from any address")
+        assert body["limit"] == 3 and retry_after(response) == 20
+        assert name not in body["detail"]
+    # The addresses themselves are not used up: another user signs in from one of them.
+    other = {"username": other_engineer.user.username, "password": PASSWORD}
+    assert clients[3].post("/api/v1/auth/session", json=other).status_code == 200
+    # No lasting lock-out: the bucket refills, and the user signs in once the run stops.
+    clock.now += 20.0
+    good = {"username": name, "password": PASSWORD}
+    assert clients[4].post("/api/v1/auth/token", data=good).status_code == 200
+    refused(clients[4].post("/api/v1/auth/token", data=good), 429, "for this user name")
 
 
 # -- job submission rate ------------------------------------------------------------------------
@@ -151,8 +311,10 @@ def test_submit_rate_is_per_user(
 ) -> None:
     parent = _tiny_campaign(app, settings, engineer.id)
     client = limited_app(submit_rate_per_minute=2)
-    for _ in range(2):
-        assert_problem(client.post(CAMPAIGNS, json=NOWHERE, headers=engineer.headers), 422)
+    # Another app (another API process) on the database draws from the same bucket.
+    elsewhere = limited_app(submit_rate_per_minute=2)
+    assert_problem(client.post(CAMPAIGNS, json=NOWHERE, headers=engineer.headers), 422)
+    assert_problem(elsewhere.post(CAMPAIGNS, json=NOWHERE, headers=engineer.headers), 422)
     response = client.post(CAMPAIGNS, json=NOWHERE, headers=engineer.headers)
     body = refused(response, 429, "too many job submissions")
     assert body["limit"] == 2
@@ -162,6 +324,10 @@ def test_submit_rate_is_per_user(
     refused(variant, 429, "too many job submissions")
     # Another user has a bucket of their own.
     assert_problem(client.post(CAMPAIGNS, json=NOWHERE, headers=other_engineer.headers), 422)
+    # An estimation is a submission too, counted in the same bucket by any process.
+    estimation = {"measurement_id": 987654321}
+    response = elsewhere.post("/api/v1/estimations", json=estimation, headers=engineer.headers)
+    refused(response, 429, "too many job submissions")
 
 
 # -- active jobs --------------------------------------------------------------------------------

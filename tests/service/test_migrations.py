@@ -59,3 +59,28 @@ def test_schema_comparison_has_teeth(fresh_db: Callable[[], Settings]) -> None:
     finally:
         engine.dispose()
     assert [d[0] for d in diff] == ["add_index"]
+
+
+def test_0007_adds_and_removes_the_revocation_and_rate_bucket_tables(
+    fresh_db: Callable[[], Settings],
+) -> None:
+    settings = fresh_db()
+    new = {"revoked_tokens", "rate_buckets"}
+    upgrade(settings, "0006")
+    assert not new & _tables(settings)
+    upgrade(settings, "0007")
+    assert new <= _tables(settings)
+    engine = create_db_engine(settings)
+    try:
+        indexes = {
+            table: {ix["name"] for ix in inspect(engine).get_indexes(table)} for table in new
+        }
+    finally:
+        engine.dispose()
+    assert indexes == {
+        "revoked_tokens": {"ix_revoked_tokens_expires_at"},
+        "rate_buckets": {"ix_rate_buckets_updated_at"},
+    }
+    downgrade(settings, "0006")
+    assert not new & _tables(settings)
+    assert current_revision(settings) == "0006"

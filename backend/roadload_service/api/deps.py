@@ -20,7 +20,8 @@ from sqlalchemy.orm import Session
 
 from roadload_service.api.errors import ProblemError
 from roadload_service.auth.models import ApiKey, User
-from roadload_service.auth.tokens import InvalidTokenError, decode_token
+from roadload_service.auth.service import token_revoked
+from roadload_service.auth.tokens import InvalidTokenError, TokenClaims, decode_token
 from roadload_service.security import hash_api_key
 from roadload_service.settings import Settings
 
@@ -85,12 +86,15 @@ class Principal:
         How the request authenticated.
     api_key_id : int or None
         The key used, for API-key requests.
+    token : TokenClaims or None
+        The claims of the bearer or session token used (signing out revokes a session's).
     """
 
     user: User
     scope: Action
     via: Literal["token", "api_key", "cookie"]
     api_key_id: int | None = None
+    token: TokenClaims | None = None
     touch_key: bool = field(default=False, repr=False)
 
     @property
@@ -192,8 +196,11 @@ def _authenticate(request: Request, session: Session, settings: Settings) -> Pri
             claims = decode_token(settings, token)
         except InvalidTokenError as exc:
             raise _unauthorized(str(exc)) from exc
+        # A token its holder signed out with (POST /auth/logout) is refused until it expires.
+        if token_revoked(session, claims):
+            raise _unauthorized("token revoked (signed out): request a new one")
         user = _active_user(session, claims.user_id)
-        return Principal(user=user, scope=_effective_scope(user.role), via="token")
+        return Principal(user=user, scope=_effective_scope(user.role), via="token", token=claims)
     cookie = request.cookies.get(SESSION_COOKIE)
     if cookie:
         try:
@@ -202,12 +209,15 @@ def _authenticate(request: Request, session: Session, settings: Settings) -> Pri
             raise _unauthorized(f"session {exc}") from exc
         if claims.kind != "session" or claims.csrf is None:
             raise _unauthorized("invalid session")
+        # Signing out revokes the token server-side: a copy of the cookie is refused too.
+        if token_revoked(session, claims):
+            raise _unauthorized("session ended (signed out): sign in again")
         user = _active_user(session, claims.user_id)
         if request.method not in _SAFE_METHODS:
             sent = request.headers.get(CSRF_HEADER, "")
             if not secrets.compare_digest(sent.encode(), claims.csrf.encode()):
                 raise ProblemError(403, f"missing or wrong {CSRF_HEADER} header")
-        return Principal(user=user, scope=_effective_scope(user.role), via="cookie")
+        return Principal(user=user, scope=_effective_scope(user.role), via="cookie", token=claims)
     raise _unauthorized("authentication required: bearer token, X-API-Key or session cookie")
 
 

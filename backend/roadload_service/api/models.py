@@ -1,4 +1,4 @@
-"""Tables of the HTTP layer itself: stored responses of idempotent POSTs."""
+"""Tables of the HTTP layer itself: stored responses of idempotent POSTs, rate-limit buckets."""
 
 from __future__ import annotations
 
@@ -34,3 +34,20 @@ class IdempotencyKey(Base):
     response_body: Mapped[str | None] = mapped_column(Text)
     location: Mapped[str | None] = mapped_column(String(1024))
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
+
+
+class RateBucket(Base):
+    """The token bucket of one rate-limit key, shared by every API process on the database.
+
+    `tokens` is the count at `updated_at`; the bucket refills continuously from there (see
+    `roadload_service.api.limits.TokenBucket`). A bucket not touched for a minute is full
+    again, the same as a missing row, so the sweeper deletes such rows.
+    """
+
+    __tablename__ = "rate_buckets"
+    __table_args__ = (Index(None, "updated_at"),)
+
+    # "<limiter>:<kind>:<value>", e.g. "login:ip:10.0.0.7"; long values are hashed to fit.
+    key: Mapped[str] = mapped_column(String(128), primary_key=True)
+    tokens: Mapped[float]
+    updated_at: Mapped[datetime]

@@ -1,4 +1,4 @@
-"""Tables of users and their API keys."""
+"""Tables of users, their API keys and the signed tokens revoked before they expire."""
 
 from __future__ import annotations
 
@@ -61,3 +61,23 @@ class ApiKey(Base):
     expires_at: Mapped[datetime | None]
     revoked_at: Mapped[datetime | None]
     last_used_at: Mapped[datetime | None]
+
+
+class RevokedToken(Base):
+    """A signed token (session or bearer) revoked before its expiry, e.g. by signing out.
+
+    Tokens are stateless JWTs, so a copied one stays valid until ``exp`` unless the server
+    remembers it was revoked. Only the token's id is kept (its ``jti``, or for sessions signed
+    before tokens had one the SHA-256 of their CSRF claim), never the token. A row is useless
+    once `expires_at` has passed (the token is refused as expired anyway), so the sweeper
+    deletes those: the table holds at most the revocations of one token lifetime.
+    """
+
+    __tablename__ = "revoked_tokens"
+    __table_args__ = (Index(None, "expires_at"),)
+
+    # Primary key: looked up on every token- or cookie-authenticated request.
+    token_id: Mapped[str] = mapped_column(String(64), primary_key=True)
+    user_id: Mapped[int] = mapped_column(ForeignKey("users.id", ondelete="CASCADE"))
+    expires_at: Mapped[datetime]
+    revoked_at: Mapped[datetime] = mapped_column(default=utcnow)

@@ -1,4 +1,4 @@
-"""Users and API keys: sign-in, creation, role changes, key issue and revocation.
+"""Users and API keys: sign-in, creation, role changes, key issue and revocation; sign-out.
 
 Functions commit their unit of work (with its audit entry) and raise the domain errors below,
 which views map to HTTP statuses.
@@ -10,12 +10,13 @@ from dataclasses import dataclass
 from datetime import UTC, datetime
 from functools import cache
 
-from sqlalchemy import func, select
+from sqlalchemy import delete, func, select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from roadload_service.audit.service import record
-from roadload_service.auth.models import ApiKey, KeyScope, Role, User
+from roadload_service.auth.models import ApiKey, KeyScope, RevokedToken, Role, User
+from roadload_service.auth.tokens import TokenClaims
 from roadload_service.security import (
     generate_api_key,
     hash_password,
@@ -224,3 +225,58 @@ def revoke_api_key(session: Session, key: ApiKey, *, actor_id: int) -> ApiKey:
         record(session, actor_id, "api_key.revoke", "api_key", key.id, owner_id=key.owner_id)
         session.commit()
     return key
+
+
+def revoke_token(session: Session, claims: TokenClaims) -> bool:
+    """Revoke the token of ``claims`` until it expires, and commit.
+
+    Idempotent: revoking a token twice (two concurrent sign-outs) keeps the first row.
+
+    Parameters
+    ----------
+    session : Session
+        With no transaction of the caller's open: this one is committed.
+    claims : TokenClaims
+        The checked claims of the token that signs out.
+
+    Returns
+    -------
+    bool
+        False if the token cannot be revoked: a bearer token signed before tokens carried an
+        id, which only expiry ends.
+    """
+    token_id = claims.revocation_id
+    if token_id is None:
+        return False
+    row = RevokedToken(token_id=token_id, user_id=claims.user_id, expires_at=claims.expires_at)
+    try:
+        with session.begin_nested():
+            session.add(row)
+    except IntegrityError:
+        pass  # already revoked; the savepoint undid only this insert
+    session.commit()
+    return True
+
+
+def token_revoked(session: Session, claims: TokenClaims) -> bool:
+    """Return whether the token of ``claims`` was revoked (one primary-key lookup)."""
+    token_id = claims.revocation_id
+    if token_id is None:
+        return False
+    found = session.scalar(select(RevokedToken.token_id).where(RevokedToken.token_id == token_id))
+    return found is not None
+
+
+def purge_expired_revocations(session: Session, now: datetime | None = None) -> int:
+    """Delete the revocations of tokens that have expired anyway; return how many.
+
+    An expired token is refused for its ``exp`` claim alone, so its row protects nothing. The
+    caller commits (the sweeper runs this in its own short transaction).
+    """
+    cutoff = now if now is not None else datetime.now(UTC)
+    result = session.execute(
+        delete(RevokedToken)
+        .where(RevokedToken.expires_at < cutoff)
+        .execution_options(synchronize_session=False)
+    )
+    return int(getattr(result, "rowcount", 0) or 0)

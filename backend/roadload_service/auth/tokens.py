@@ -1,13 +1,15 @@
 """Signed session and bearer tokens (JWT, HS256) and the key that signs them.
 
-A token names its user by id (``sub``) and expires (``exp``). Browser-session tokens also carry
-the CSRF token (``csrf``) the page must echo in ``X-CSRF-Token``: the cookie is sent by the
-browser automatically, the header only by our own scripts, so a forged cross-site request
-cannot produce it.
+A token names its user by id (``sub``), expires (``exp``) and has a random id of its own
+(``jti``), by which signing out revokes it before it expires (`TokenClaims.revocation_id`).
+Browser-session tokens also carry the CSRF token (``csrf``) the page must echo in
+``X-CSRF-Token``: the cookie is sent by the browser automatically, the header only by our own
+scripts, so a forged cross-site request cannot produce it.
 """
 
 from __future__ import annotations
 
+import hashlib
 import os
 import secrets
 from dataclasses import dataclass
@@ -24,6 +26,9 @@ ALGORITHM = "HS256"
 
 SECRET_KEY_FILE = "secret_key"
 """File in the data directory holding the generated signing key."""
+
+MAX_TOKEN_ID = 64
+"""Longest ``jti`` accepted: the width of ``revoked_tokens.token_id`` (ours are 22 characters)."""
 
 TokenKind = Literal["access", "session"]
 
@@ -46,12 +51,30 @@ class TokenClaims:
         The CSRF token bound to a browser session.
     expires_at : datetime.datetime
         The ``exp`` claim, aware UTC.
+    token_id : str or None
+        The ``jti`` claim; None for tokens signed before tokens carried one.
     """
 
     user_id: int
     kind: TokenKind
     csrf: str | None
     expires_at: datetime
+    token_id: str | None = None
+
+    @property
+    def revocation_id(self) -> str | None:
+        """The id under which this token is revoked, or None if it cannot be.
+
+        The ``jti``; for a session token without one (signed before tokens had it) the
+        SHA-256 of its CSRF claim, which is as random and as unique to the session, so the
+        sessions open when this was deployed can be signed out too. Only a bearer token of
+        that age has neither (it can only expire).
+        """
+        if self.token_id is not None:
+            return self.token_id
+        if self.csrf is not None:
+            return hashlib.sha256(self.csrf.encode()).hexdigest()
+        return None
 
 
 def signing_key(settings: Settings) -> str:
@@ -124,6 +147,8 @@ def create_token(
         "iat": int(now.timestamp()),
         "exp": int((now + life).timestamp()),
         "kind": kind,
+        # 128 random bits: the id a revocation names (`TokenClaims.revocation_id`).
+        "jti": secrets.token_urlsafe(16),
     }
     if csrf is not None:
         claims["csrf"] = csrf
@@ -154,11 +179,15 @@ def decode_token(settings: Settings, token: str) -> TokenClaims:
     if kind not in ("access", "session") or not isinstance(sub, str) or not sub.isdigit():
         raise InvalidTokenError("invalid token")
     csrf = claims.get("csrf")
+    jti = claims.get("jti")
+    if jti is not None and (not isinstance(jti, str) or not 0 < len(jti) <= MAX_TOKEN_ID):
+        raise InvalidTokenError("invalid token")
     return TokenClaims(
         user_id=int(sub),
         kind=kind,
         csrf=csrf if isinstance(csrf, str) else None,
         expires_at=datetime.fromtimestamp(int(claims["exp"]), UTC),
+        token_id=jti,
     )
 
 

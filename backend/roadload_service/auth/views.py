@@ -40,8 +40,8 @@ def issue_token(
     settings: SettingsDep,
     request: Request,
 ) -> TokenOut:
-    """Return a signed bearer token (HS256, ``sub`` = user id, expiring ``exp``)."""
-    check_login_rate(request)
+    """Return a signed bearer token (HS256, ``sub`` = user id, expiring ``exp``, id ``jti``)."""
+    check_login_rate(session, request, form.username)
     user = service.authenticate(session, form.username, form.password)
     if user is None:
         raise ProblemError(401, _BAD_CREDENTIALS, headers={"WWW-Authenticate": "Bearer"})
@@ -98,8 +98,11 @@ async def start_session(
     request: Request, response: Response, session: SessionDep, settings: SettingsDep
 ) -> SessionOut:
     """Verify the credentials, set the session cookie and return the CSRF token."""
-    check_login_rate(request)
+    # The body first: the user name's bucket needs it. A malformed body (422, 415) checks no
+    # password and so takes no token.
     body = await _sign_in_body(request)
+    # A database transaction: off the event loop, like the hashing below.
+    await run_in_threadpool(check_login_rate, session, request, body.username)
     # Password hashing is deliberately slow: keep it off the event loop.
     user = await run_in_threadpool(service.authenticate, session, body.username, body.password)
     if user is None:
@@ -125,14 +128,19 @@ async def start_session(
 @router.post(
     "/logout",
     status_code=204,
-    summary="End the browser session (clears the cookie).",
+    summary="Sign out: revoke the session or bearer token server-side and clear the cookie.",
     description=(
-        "Session tokens are stateless: logging out removes the cookie from the browser; the "
-        "token itself stays valid until it expires or the user is disabled."
+        "Revokes the credential the request authenticated with until it expires: the session "
+        "cookie (send `X-CSRF-Token`) or the bearer token from `/auth/token`. A copy of it is "
+        "refused with 401 from then on; the user's other sessions and tokens go on. API keys "
+        "are revoked by `DELETE /api-keys/{id}`, not here: signing out with a key, shared by "
+        "a system's callers, only clears the cookie."
     ),
 )
-def logout(principal: Reader, settings: SettingsDep) -> Response:
-    """Clear the session cookie."""
+def logout(principal: Reader, session: SessionDep, settings: SettingsDep) -> Response:
+    """Revoke the request's session or bearer token, if any, and clear the session cookie."""
+    if principal.token is not None:
+        service.revoke_token(session, principal.token)
     response = Response(status_code=204)
     response.delete_cookie(
         SESSION_COOKIE, path="/", httponly=True, samesite="strict", secure=settings.cookie_secure

@@ -1,17 +1,24 @@
 from __future__ import annotations
 
+import uuid
 from datetime import UTC, datetime, timedelta
 
 import jwt
+from fastapi import FastAPI
 from sqlalchemy import Engine
 from sqlalchemy.orm import Session
 
 from roadload_service.api.deps import SESSION_COOKIE
-from roadload_service.auth.models import ApiKey, Role, User
-from roadload_service.auth.tokens import create_token, signing_key
+from roadload_service.api.limits import FULL_AFTER
+from roadload_service.api.models import RateBucket
+from roadload_service.auth.models import ApiKey, RevokedToken, Role, User
+from roadload_service.auth.tokens import create_token, decode_token, new_csrf_token, signing_key
 from roadload_service.settings import Settings
+from roadload_service.sweeper import sweep_orphans
 
 from .conftest import PASSWORD, Actor, StrictClient, assert_problem, make_actor
+
+HOUR = timedelta(hours=1)
 
 
 def test_health_is_public(client: StrictClient) -> None:
@@ -231,3 +238,118 @@ def test_admin_key_of_a_demoted_admin_loses_its_rights(
         session.commit()
     me = client.get("/api/v1/auth/me", headers={"X-API-Key": str(key["key"])})
     assert me.json()["scope"] == "read"
+
+
+# -- signing out revokes the token server-side ---------------------------------------------------
+def _sign_in(client: StrictClient, actor: Actor) -> tuple[str, str]:
+    """Start a browser session; return its cookie value and CSRF token."""
+    response = client.post(
+        "/api/v1/auth/session", json={"username": actor.user.username, "password": PASSWORD}
+    )
+    assert response.status_code == 200, response.text
+    cookie = client.cookies.get(SESSION_COOKIE)
+    assert cookie
+    return cookie, str(response.json()["csrf_token"])
+
+
+def test_logout_revokes_the_session_and_a_copied_cookie_is_401(
+    app: FastAPI, engine: Engine, settings: Settings, engineer: Actor
+) -> None:
+    with StrictClient(app) as browser, StrictClient(app) as other_tab:
+        cookie, csrf = _sign_in(browser, engineer)
+        kept, _ = _sign_in(other_tab, engineer)  # a second session of the same user
+        out = browser.post("/api/v1/auth/logout", headers={"X-CSRF-Token": csrf})
+        assert out.status_code == 204
+        assert f'{SESSION_COOKIE}=""' in out.headers["set-cookie"]
+        # Someone who copied the cookie replays it, for reads and (with the CSRF token) writes.
+        with StrictClient(app, cookies={SESSION_COOKIE: cookie}) as thief:
+            assert_problem(thief.get("/api/v1/auth/me"), 401, "signed out")
+            body = {"name": "stolen", "scope": "read"}
+            response = thief.post("/api/v1/api-keys", json=body, headers={"X-CSRF-Token": csrf})
+            assert_problem(response, 401, "signed out")
+            assert_problem(thief.post("/api/v1/auth/logout", headers={"X-CSRF-Token": csrf}), 401)
+        # Only that session ended: the other one (another csrf, another id) goes on.
+        assert other_tab.get("/api/v1/auth/me").json()["id"] == engineer.id
+    # The table holds the token's id and expiry, not the token.
+    claims = decode_token(settings, cookie)
+    with Session(engine) as session:
+        row = session.get(RevokedToken, claims.token_id)
+        assert row is not None and row.user_id == engineer.id
+        assert row.expires_at == claims.expires_at
+        assert session.get(RevokedToken, decode_token(settings, kept).token_id) is None
+
+
+def test_logout_revokes_a_bearer_token_but_not_an_api_key(
+    client: StrictClient, engine: Engine, settings: Settings
+) -> None:
+    engineer = make_actor(engine, settings, Role.ENGINEER)
+    other_token = {"Authorization": f"Bearer {create_token(settings, engineer.id)}"}
+    key = {"X-API-Key": str(_issue_key(client, engineer)["key"])}
+    # A key is shared by a system's callers and has its own revocation (DELETE /api-keys/{id}):
+    # signing out with it ends nothing.
+    assert client.post("/api/v1/auth/logout", headers=key).status_code == 204
+    assert client.get("/api/v1/auth/me", headers=key).status_code == 200
+    # The bearer token signed out with is refused from then on; the user's others go on.
+    assert client.post("/api/v1/auth/logout", headers=engineer.headers).status_code == 204
+    assert_problem(client.get("/api/v1/auth/me", headers=engineer.headers), 401, "revoked")
+    assert client.get("/api/v1/auth/me", headers=other_token).status_code == 200
+    assert client.get("/api/v1/auth/me", headers=key).status_code == 200
+    claims = decode_token(settings, engineer.headers["Authorization"].removeprefix("Bearer "))
+    with Session(engine) as session:
+        row = session.get(RevokedToken, claims.token_id)
+        assert row is not None and row.expires_at == claims.expires_at
+
+
+def test_a_session_signed_before_tokens_had_an_id_is_revoked_by_its_csrf_hash(
+    app: FastAPI, settings: Settings, viewer: Actor
+) -> None:
+    csrf = new_csrf_token()
+    exp = int((datetime.now(UTC) + timedelta(hours=1)).timestamp())
+    claims = {"sub": str(viewer.id), "exp": exp, "kind": "session", "csrf": csrf}
+    old = jwt.encode(claims, signing_key(settings), algorithm="HS256")  # no jti
+    with StrictClient(app, cookies={SESSION_COOKIE: old}) as browser:
+        assert browser.get("/api/v1/auth/me").json()["via"] == "cookie"
+        assert (
+            browser.post("/api/v1/auth/logout", headers={"X-CSRF-Token": csrf}).status_code == 204
+        )
+    with StrictClient(app, cookies={SESSION_COOKIE: old}) as thief:
+        assert_problem(thief.get("/api/v1/auth/me"), 401, "signed out")
+
+
+def test_tokens_carry_distinct_ids_and_a_bad_id_is_401(
+    client: StrictClient, settings: Settings, viewer: Actor
+) -> None:
+    first, second = create_token(settings, viewer.id), create_token(settings, viewer.id)
+    ids = {decode_token(settings, t).token_id for t in (first, second)}
+    assert len(ids) == 2 and None not in ids
+    exp = int((datetime.now(UTC) + timedelta(hours=1)).timestamp())
+    for jti in (7, "", "x" * 65):
+        claims = {"sub": str(viewer.id), "exp": exp, "kind": "access", "jti": jti}
+        token = jwt.encode(claims, signing_key(settings), algorithm="HS256")
+        response = client.get("/api/v1/auth/me", headers={"Authorization": f"Bearer {token}"})
+        assert_problem(response, 401, "invalid token")
+
+
+def test_the_sweeper_purges_expired_revocations_and_full_buckets(
+    app: FastAPI, settings: Settings, viewer: Actor
+) -> None:
+    now = datetime.now(UTC)
+    tag = uuid.uuid4().hex[:12]
+    factory = app.state.sessionmaker
+    with factory() as session:
+        session.add_all(
+            [
+                RevokedToken(token_id=f"gone-{tag}", user_id=viewer.id, expires_at=now - HOUR),
+                RevokedToken(token_id=f"live-{tag}", user_id=viewer.id, expires_at=now + HOUR),
+                RateBucket(key=f"t:idle-{tag}", tokens=0.0, updated_at=now - 2 * FULL_AFTER),
+                RateBucket(key=f"t:busy-{tag}", tokens=0.0, updated_at=now),
+            ]
+        )
+        session.commit()
+    # Files young enough are never swept: only the rows are at stake here.
+    sweep_orphans(factory, settings, min_age_s=1e9)
+    with factory() as session:
+        assert session.get(RevokedToken, f"gone-{tag}") is None
+        assert session.get(RevokedToken, f"live-{tag}") is not None
+        assert session.get(RateBucket, f"t:idle-{tag}") is None
+        assert session.get(RateBucket, f"t:busy-{tag}") is not None

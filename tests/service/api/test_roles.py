@@ -24,6 +24,7 @@ from .conftest import Actor, StrictClient, make_actor
 
 ANONYMOUS, VIEWER, ENGINEER, ADMIN = 0, 1, 2, 3
 V1 = "/api/v1"
+LOGOUT = f"POST {V1}/auth/logout"
 
 ROLE_TABLE: dict[str, int] = {
     "GET /openapi.json": ANONYMOUS,
@@ -151,7 +152,9 @@ def test_routes_enforce_the_table(
 ) -> None:
     callers = _callers(engine, settings, client)
     failures = []
-    for route, minimum in sorted(ROLE_TABLE.items()):
+    # Signing out revokes the bearer tokens it is called with: that route goes last.
+    order = sorted(ROLE_TABLE.items(), key=lambda item: (item[0] == LOGOUT, item[0]))
+    for route, minimum in order:
         method, path = route.split(" ", 1)
         url = re.sub(r"\{[^}]+\}", "999999", path)
         for name, level, headers in callers:
