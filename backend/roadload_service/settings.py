@@ -60,8 +60,9 @@ class Settings(BaseSettings):
         bearer token or API key. Empty (the default): no cross-origin access at all. Cookies
         are never honoured cross-origin, so the dashboard's session cannot be used from them.
     secret_key : pydantic.SecretStr or None
-        Key signing session and bearer tokens (HS256). When unset, one is generated on first
-        start and kept in ``data_dir/secret_key`` (mode 0600), so restarts keep sessions valid.
+        Key signing session and bearer tokens (HS256), at least 32 bytes. When unset, one is
+        generated on first start and kept in ``data_dir/secret_key`` (mode 0600), so restarts
+        keep sessions valid.
     access_token_minutes : int
         Lifetime of a bearer or browser-session token, minutes.
     cookie_secure : bool
@@ -92,6 +93,15 @@ class Settings(BaseSettings):
     secret_key: SecretStr | None = None
     access_token_minutes: int = Field(default=12 * 60, gt=0)
     cookie_secure: bool = False
+
+    @field_validator("secret_key")
+    @classmethod
+    def _long_enough_key(cls, key: SecretStr | None) -> SecretStr | None:
+        # HS256 with a key shorter than its 256-bit output can be brute-forced offline from
+        # any one token (RFC 7518 §3.2 asks for at least 32 bytes).
+        if key is not None and len(key.get_secret_value().encode()) < 32:
+            raise ValueError("secret_key must be at least 32 bytes (RFC 7518 §3.2)")
+        return key
 
     @field_validator("cors_origins")
     @classmethod

@@ -45,3 +45,11 @@ def test_get_settings_is_cached(monkeypatch: pytest.MonkeyPatch, tmp_path: Path)
         assert get_settings().data_dir == tmp_path.resolve()
     finally:
         get_settings.cache_clear()
+
+
+def test_a_short_secret_key_is_refused(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("ROADLOAD_SECRET_KEY", "x" * 31)
+    with pytest.raises(ValueError, match="at least 32 bytes"):
+        Settings()
+    monkeypatch.setenv("ROADLOAD_SECRET_KEY", "x" * 32)
+    assert Settings().secret_key is not None
