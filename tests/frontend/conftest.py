@@ -184,6 +184,9 @@ class Session:
         )
         context.set_default_timeout(20_000)
         watch = Watch(self.server.base_url)
+        # A tab without a CSRF token asks for its session's (GET /auth/session): with no
+        # session yet, that 401 is how the dashboard learns it must show the sign-in.
+        watch.expected.append((401, "/api/v1/auth/session"))
         context.route("**/*", watch.route)
         context.on("request", watch.request)
         page = context.new_page()

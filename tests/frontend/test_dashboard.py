@@ -174,6 +174,15 @@ def test_sign_in_rejects_a_wrong_password_then_signs_in(session: Session) -> Non
     # The sign-in survives a reload of the tab (cookie + the tab's CSRF token).
     page.reload()
     nav.wait_for()
+    # A new tab of the same browser has the cookie but not the first tab's CSRF token: it
+    # reads its session's token instead of asking to sign in again.
+    tab = page.context.new_page()
+    tab.on("console", session.contexts[-1][1].console)
+    tab.goto("/#/vehicles")
+    tab.get_by_role("navigation", name="Main").wait_for()
+    tab.get_by_role("heading", name="Vehicles").wait_for()
+    read = "() => sessionStorage.getItem('roadload.csrf')"
+    assert tab.evaluate(read) == page.evaluate(read) is not None
     session.check()
 
 

@@ -125,6 +125,32 @@ async def start_session(
     )
 
 
+@router.get(
+    "/session",
+    response_model=SessionOut,
+    summary="The current browser session and its CSRF token (for a new tab of a signed-in user).",
+    description=(
+        "Authenticated by the session cookie only. The CSRF token is kept by the page, not in "
+        "the cookie; a new tab of the same browser reads it here instead of signing in again. "
+        "Only a page of the dashboard's own origin can read the answer (no cross-origin "
+        "credentials), which is what keeps the token secret from other sites. 400 when the "
+        "request authenticated otherwise (bearer token, API key)."
+    ),
+)
+def current_session(principal: Reader) -> SessionOut:
+    """Return the CSRF token and expiry of the request's session cookie."""
+    claims = principal.token
+    if principal.via != "cookie" or claims is None or claims.csrf is None:
+        raise ProblemError(
+            400, f"not a browser session: this request authenticated by {principal.via}"
+        )
+    return SessionOut(
+        csrf_token=claims.csrf,
+        expires_at=claims.expires_at,
+        user=UserOut.model_validate(principal.user),
+    )
+
+
 @router.post(
     "/logout",
     status_code=204,

@@ -353,3 +353,24 @@ def test_the_sweeper_purges_expired_revocations_and_full_buckets(
         assert session.get(RevokedToken, f"live-{tag}") is not None
         assert session.get(RateBucket, f"t:idle-{tag}") is None
         assert session.get(RateBucket, f"t:busy-{tag}") is not None
+
+
+def test_a_new_tab_reads_its_sessions_csrf_token(
+    app: FastAPI, client: StrictClient, engineer: Actor
+) -> None:
+    with StrictClient(app) as browser:
+        cookie, csrf = _sign_in(browser, engineer)
+        # A new tab has the cookie, not the token the sign-in returned to the first tab.
+        with StrictClient(app, cookies={SESSION_COOKIE: cookie}) as tab:
+            got = tab.get("/api/v1/auth/session")
+            assert got.status_code == 200, got.text
+            assert got.json()["csrf_token"] == csrf
+            assert got.json()["user"]["id"] == engineer.id
+            out = tab.post("/api/v1/auth/logout", headers={"X-CSRF-Token": csrf})
+            assert out.status_code == 204
+        # Signed out: the cookie gives no token any more.
+        with StrictClient(app, cookies={SESSION_COOKIE: cookie}) as late:
+            assert_problem(late.get("/api/v1/auth/session"), 401, "signed out")
+    # Bearer tokens and API keys have no CSRF token to read.
+    assert_problem(client.get("/api/v1/auth/session", headers=engineer.headers), 400, "token")
+    assert_problem(client.get("/api/v1/auth/session"), 401)

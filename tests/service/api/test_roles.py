@@ -39,6 +39,7 @@ ROLE_TABLE: dict[str, int] = {
     f"POST {V1}/auth/token": ANONYMOUS,
     f"POST {V1}/auth/session": ANONYMOUS,
     f"POST {V1}/auth/logout": VIEWER,
+    f"GET {V1}/auth/session": VIEWER,
     f"GET {V1}/auth/me": VIEWER,
     f"GET {V1}/users": ADMIN,
     f"POST {V1}/users": ADMIN,

@@ -151,8 +151,14 @@ async function route() {
 
 async function start() {
   // The cookie outlives the tab, the CSRF token (needed for every change) lives in the tab:
-  // without it, sign in again rather than show a dashboard whose buttons would all fail.
-  if (!csrfToken()) return renderSignIn();
+  // a new tab asks the server for its session's token, and signs in only without a session.
+  if (!csrfToken()) {
+    try {
+      setCsrfToken((await get("/auth/session")).csrf_token);
+    } catch (err) {
+      return renderSignIn(err instanceof ApiError && (err.status === 401 || err.status === 400) ? "" : err.message);
+    }
+  }
   let me;
   try {
     me = await get("/auth/me");
