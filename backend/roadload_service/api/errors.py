@@ -16,7 +16,7 @@ from fastapi import FastAPI, Request
 from fastapi.encoders import jsonable_encoder
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
-from sqlalchemy.exc import OperationalError
+from sqlalchemy.exc import DataError, OperationalError
 from sqlalchemy.exc import TimeoutError as PoolTimeoutError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
@@ -177,6 +177,28 @@ async def _overflow(request: Request, exc: Exception) -> JSONResponse:
     return await _unexpected_error(request, exc)
 
 
+async def _data_error(request: Request, exc: Exception) -> JSONResponse:
+    # The database refused a value of the request that passed validation: PostgreSQL's
+    # integer columns hold −2**31 … 2**31−1 (an id such as 2**31 in a path, query or body) and
+    # its text cannot hold NUL. The transaction is rolled back: nothing is stored.
+    assert isinstance(exc, DataError)
+    reason = str(exc.orig)
+    logger.warning(
+        "database refused a value on %s %s: %s", request.method, request.url.path, reason
+    )
+    if getattr(exc.orig, "sqlstate", None) == "22003" or "out of range" in reason:
+        return problem_response(
+            422,
+            "a whole number in the request (an id, a count) is outside the stored range "
+            f"-{2**31} … {2**31 - 1}",
+        )
+    if "NUL" in reason:
+        return problem_response(
+            422, "text in the request contains a NUL character (U+0000), which is not stored"
+        )
+    return await _unexpected_error(request, exc)
+
+
 async def _unexpected_error(request: Request, exc: Exception) -> JSONResponse:
     logger.exception("unhandled error on %s %s", request.method, request.url.path)
     return problem_response(500, "internal server error")
@@ -191,4 +213,5 @@ def install_problem_handlers(app: FastAPI) -> None:
     # No free connection in the pool within its timeout: the server is saturated, not broken.
     app.add_exception_handler(PoolTimeoutError, _pool_exhausted)
     app.add_exception_handler(OverflowError, _overflow)
+    app.add_exception_handler(DataError, _data_error)
     app.add_exception_handler(Exception, _unexpected_error)

@@ -374,7 +374,10 @@ def _snapshot(engine: Engine, data_dir: Path) -> tuple[dict[str, int], list[str]
         counts = {
             name: int(conn.execute(select(func.count()).select_from(table)).scalar_one())
             for name, table in metadata.tables.items()
-            if name not in ("alembic_version", "idempotency_keys")
+            # Bookkeeping, not data: an idempotency claim, and a rate bucket's counter (a
+            # submission refused after its rate check has still counted), are written for
+            # refused requests too.
+            if name not in ("alembic_version", "idempotency_keys", "rate_buckets")
         }
     files = sorted(str(p.relative_to(data_dir)) for p in data_dir.rglob("*") if p.is_file())
     return counts, files
@@ -420,3 +423,37 @@ def test_every_bad_input_is_refused_and_stores_nothing(
         "bad inputs rejected", len(CASES) - len(failures), context=f"JSON and CSV bodies, {backend}"
     )
     assert not failures, "\n".join(failures)
+
+
+def test_values_the_database_cannot_hold_are_a_4xx_and_store_nothing(
+    client: StrictClient, admin: Actor, engine: Engine, settings: Settings, backend: str
+) -> None:
+    """Ids past PostgreSQL's int4 columns and text with NUL: refused, never a 500.
+
+    The fuzzer found both on PostgreSQL (``integer out of range`` and ``cannot contain NUL``
+    from the driver). SQLite holds 64-bit integers and NUL in text, so there the id names no
+    row (404) and a NUL is stored as sent; what both backends share is a 4xx or a success,
+    with nothing half-stored.
+    """
+    big = 2**31
+    postgres = backend == "postgresql"
+    got = client.get(f"{V1}/vehicles/{big}", headers=admin.headers)
+    if postgres:
+        assert_problem(got, 422, "outside the stored range")
+    else:
+        assert_problem(got, 404)
+    listed = client.get(f"{V1}/vehicles", params={"owner_id": big}, headers=admin.headers)
+    if postgres:
+        assert_problem(listed, 422, "outside the stored range")
+    else:
+        assert listed.status_code == 200 and listed.json()["items"] == []
+    before = _snapshot(engine, settings.data_dir)
+    named = client.post(
+        f"{V1}/vehicles", json={**VEHICLE, "name": "nul\u0000name"}, headers=admin.headers
+    )
+    if postgres:
+        assert_problem(named, 422, "NUL character")
+        assert _snapshot(engine, settings.data_dir) == before
+    else:
+        assert named.status_code == 201, named.text
+        assert named.json()["name"] == "nul\u0000name"
