@@ -13,6 +13,7 @@ from contextlib import asynccontextmanager
 from dataclasses import dataclass
 from typing import Any
 
+import anyio.to_thread
 from fastapi import APIRouter, FastAPI
 from fastapi.middleware.cors import CORSMiddleware
 from sqlalchemy import Engine
@@ -97,6 +98,9 @@ def create_app(settings: Settings | None = None, *, engine: Engine | None = None
 
     @asynccontextmanager
     async def lifespan(_: FastAPI) -> AsyncIterator[None]:
+        # The sync views run in AnyIO's default thread pool (40 threads); see
+        # Settings.api_threads for why this process uses fewer.
+        anyio.to_thread.current_default_thread_limiter().total_tokens = settings.api_threads
         yield
         if own_engine:  # a shared engine belongs to whoever passed it
             engine.dispose()

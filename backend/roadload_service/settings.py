@@ -55,6 +55,11 @@ class Settings(BaseSettings):
         How long a request waits for a free connection before the API answers 503 with
         ``Retry-After``, s: a saturated server says so within seconds instead of holding the
         client for SQLAlchemy's default 30 s.
+    api_threads : int
+        Threads of each API process for the synchronous views (database work). Fewer than
+        the pool's connections, so a request never waits for one it cannot get; and few,
+        because Python threads share one interpreter lock: past a handful, more threads only
+        interleave more requests more slowly, and under a burst every request gets late.
     cors_origins : list of str
         Origins (``https://host[:port]``) whose pages may call the API from a browser with a
         bearer token or API key. Empty (the default): no cross-origin access at all. Cookies
@@ -89,6 +94,7 @@ class Settings(BaseSettings):
     database_pool_size: int = Field(default=5, gt=0)
     database_max_overflow: int = Field(default=10, ge=0)
     database_pool_timeout_s: float = Field(default=5.0, gt=0)
+    api_threads: int = Field(default=12, gt=0)
     cors_origins: list[str] = Field(default_factory=list)
     secret_key: SecretStr | None = None
     access_token_minutes: int = Field(default=12 * 60, gt=0)

@@ -8,7 +8,7 @@ access level in its signature and the role table test can hold each one to it.
 from __future__ import annotations
 
 import secrets
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import AsyncIterator, Awaitable, Callable, Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime, timedelta
 from typing import Annotated, Any, Literal, TypeVar
@@ -17,6 +17,7 @@ from fastapi import Depends, Query, Request
 from fastapi.security import APIKeyHeader, OAuth2PasswordBearer
 from sqlalchemy import select, update
 from sqlalchemy.orm import Session
+from starlette.concurrency import run_in_threadpool
 
 from roadload_service.api.errors import ProblemError
 from roadload_service.auth.models import ApiKey, User
@@ -45,27 +46,44 @@ _SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
 LAST_USED_RESOLUTION = timedelta(seconds=60)
 
 
-def get_app_settings(request: Request) -> Settings:
+async def get_app_settings(request: Request) -> Settings:
+    # Async, like every dependency here that does no I/O: FastAPI runs a sync one in the
+    # thread pool, a hand-off that costs about a millisecond on a small VM (see get_session).
     """Return the settings the app was created with."""
     settings: Settings = request.app.state.settings
     return settings
 
 
-def get_session(request: Request) -> Iterator[Session]:
+async def get_session(request: Request) -> AsyncIterator[Session]:
     """Yield one session per request, rolled back if the request fails.
 
     Service code commits its own unit of work; whatever was not committed is rolled back when
     the session closes, so a failed request leaves no partial change. GET and HEAD requests get
     a read-only session (on SQLite its transactions do not take the write lock; see db.py).
+
+    An async dependency on purpose: a sync one costs two hand-offs to the thread pool per
+    request (enter and exit), about a millisecond each on a small VM, for work that does no
+    I/O. Creating a session touches no database; closing one rolls back an open transaction,
+    which on SQLite is a local call of microseconds but on a server database a round trip, so
+    only that case goes to a thread.
     """
     safe = request.method in _SAFE_METHODS
     factory = request.app.state.read_sessionmaker if safe else request.app.state.sessionmaker
-    with factory() as session:
-        try:
-            yield session
-        except BaseException:
-            session.rollback()
-            raise
+    session: Session = factory()
+    try:
+        yield session
+    except BaseException:
+        await _close(session)
+        raise
+    await _close(session)
+
+
+async def _close(session: Session) -> None:
+    bind = session.get_bind()
+    if session.in_transaction() and bind.dialect.name != "sqlite":
+        await run_in_threadpool(session.close)
+    else:
+        session.close()
 
 
 SessionDep = Annotated[Session, Depends(get_session)]
@@ -224,7 +242,7 @@ def _authenticate(request: Request, session: Session, settings: Settings) -> Pri
 CurrentUser = Annotated[Principal, Depends(current_principal)]
 
 
-def require(action: Action) -> Callable[..., Principal]:
+def require(action: Action) -> Callable[..., Awaitable[Principal]]:
     """Return a dependency admitting principals whose rights reach ``action``.
 
     Parameters
@@ -241,7 +259,7 @@ def require(action: Action) -> Callable[..., Principal]:
     """
     needed = LEVELS[action]
 
-    def dependency(principal: CurrentUser) -> Principal:
+    async def dependency(principal: CurrentUser) -> Principal:
         if LEVELS[principal.scope] < needed:
             via = "API key scope" if principal.via == "api_key" else "role"
             raise ProblemError(
@@ -267,7 +285,7 @@ class Page:
     offset: int
 
 
-def page_params(
+async def page_params(
     settings: SettingsDep,
     limit: Annotated[int, Query(ge=1, description="Items per page.")] = 50,
     offset: Annotated[int, Query(ge=0, description="Items to skip.")] = 0,
