@@ -2,10 +2,17 @@
 
 A real ``roadload api`` and ``roadload worker --concurrency 2 --nice 10`` (the embedded
 setup: SQLite app database, SQLite broker, the worker at the lower priority ``roadload serve``
-gives it) serve a fixed mix of dataset, result and plot reads at a fixed
-rate (``ROADLOAD_LOAD_RATE`` requests/s, default 100) for a fixed window
-(``ROADLOAD_LOAD_SECONDS``, default 30): once with the workers idle, once while a campaign
-sized from a measured small one keeps both pool processes busy for longer than the window.
+gives it) serve a fixed mix of dataset, result and plot reads at a fixed rate for a fixed
+window (``ROADLOAD_LOAD_SECONDS``, default 30): once with the workers idle, once while a
+campaign sized from a measured small one keeps both pool processes busy for longer than the
+window.
+
+The rate is 100 requests/s (the issue's example), or half the API's capacity for this mix as
+measured alone on this machine, whichever is lower; ``ROADLOAD_LOAD_RATE`` fixes it instead.
+The machines this runs on differ by a factor of two or three in the cost of a request (thread
+hand-offs in a VM): at 100/s a slow one runs its single API process at 70 % load and more,
+where a burst no longer drains and the window collapses into timeouts, which measures the
+machine, not the service. At half capacity a window measures latency under a steady load.
 
 Open loop: request ``i`` is sent at ``t0 + i / rate`` whether or not earlier ones have been
 answered, and its latency is counted from that scheduled moment, so a stalled server shows as
@@ -50,7 +57,11 @@ from tests.e2e.conftest import (
 from .figures import record
 
 API = "/api/v1"
-RATE = float(os.environ.get("ROADLOAD_LOAD_RATE", "100"))
+FIXED_RATE = os.environ.get("ROADLOAD_LOAD_RATE")
+MAX_RATE = 100.0
+"""Requests/s at most (the issue's example rate)."""
+LOAD_FRACTION = 0.5
+"""The rate as a fraction of the capacity measured alone, when that is below `MAX_RATE`."""
 SECONDS = float(os.environ.get("ROADLOAD_LOAD_SECONDS", "30"))
 REQUEST_TIMEOUT_S = 10.0
 SITUATIONS = 15
@@ -261,9 +272,9 @@ async def _get(host: str, port: int, request: bytes) -> int:
     return int(parts[1])
 
 
-async def _open_loop(service: Service, paths: list[str], name: str) -> Window:
+async def _open_loop(service: Service, paths: list[str], name: str, rate: float) -> Window:
     window = Window(name)
-    total = int(RATE * SECONDS)
+    total = int(rate * SECONDS)
     url = httpx.URL(service.base_url)
     host, port = str(url.host), int(url.port or 80)
     auth = "".join(f"{k}: {v}\r\n" for k, v in service.headers.items())
@@ -290,7 +301,7 @@ async def _open_loop(service: Service, paths: list[str], name: str) -> Window:
     tasks = []
     start = time.perf_counter() + 0.1
     for i in range(total):
-        due = start + i / RATE
+        due = start + i / rate
         delay = due - time.perf_counter()
         if delay > 0:
             await asyncio.sleep(delay)
@@ -335,8 +346,11 @@ def test_reads_under_load_idle_and_busy(service: Service) -> None:
         assert _status(http, probe)["status"] == "succeeded", service.logs()
         paths = _reads(http, probe)
         alone = _service_times(http, paths)
+        capacity = 1000.0 * len(alone) / sum(alone.values())
+        rate = float(FIXED_RATE) if FIXED_RATE else min(MAX_RATE, LOAD_FRACTION * capacity)
+        rate = max(1.0, round(rate))
 
-        idle = run_coroutine(_open_loop(service, paths, "idle"))
+        idle = run_coroutine(_open_loop(service, paths, "idle", rate))
         print(idle.line(), flush=True)
         _drain(http, paths)
 
@@ -364,20 +378,20 @@ def test_reads_under_load_idle_and_busy(service: Service) -> None:
             60,
             0.1,
         )
-        busy = run_coroutine(_open_loop(service, paths, "busy"))
+        busy = run_coroutine(_open_loop(service, paths, "busy", rate))
         after = _status(http, busy_id)
         http.post(f"{API}/campaigns/{busy_id}/cancel")
 
     ratio = busy.quantile(0.95) / idle.quantile(0.95)
     report = [
-        f"open-loop load: {RATE:g} requests/s for {SECONDS:g} s, {len(paths)} read paths, "
+        f"open-loop load: {rate:g} requests/s for {SECONDS:g} s, {len(paths)} read paths, "
         f"embedded setup, worker concurrency 2; probe campaign {probe_s:.1f} s; busy "
         f"campaign N={n}, L={length_km:g} km, chunks of {chunk} ({after['status']} at "
         f"{after['progress']:.0%} when the window ended); submissions took "
         + ", ".join(f"{t:.1f} s" for t in submit_times_s),
         "alone: " + ", ".join(f"{p.removeprefix(API)} {ms:.1f} ms" for p, ms in alone.items()),
         f"mean service time alone {sum(alone.values()) / len(alone):.1f} ms: the API's "
-        f"capacity for this mix is about {1000 * len(alone) / sum(alone.values()):.0f} requests/s",
+        f"capacity for this mix is about {capacity:.0f} requests/s",
         idle.line(),
         f"       slowest p95: {idle.slowest()}",
         busy.line(),
@@ -385,7 +399,7 @@ def test_reads_under_load_idle_and_busy(service: Service) -> None:
         f"p95 busy / idle: {ratio:.2f}",
     ]
     print("\n".join(report))
-    context = f"embedded, {RATE:g}/s × {SECONDS:g} s"
+    context = f"embedded, {rate:g}/s × {SECONDS:g} s (capacity alone {capacity:.0f}/s)"
     for window in (idle, busy):
         for q in (50, 95, 99):
             record(
@@ -398,7 +412,7 @@ def test_reads_under_load_idle_and_busy(service: Service) -> None:
         record(f"load errors {window.name}", sum(window.errors.values()), context=context)
     record("load p95 busy / idle", round(ratio, 2), context=context, combine="max")
 
-    assert idle.sent == busy.sent == int(RATE * SECONDS)
+    assert idle.sent == busy.sent == int(rate * SECONDS)
     assert not idle.errors and not busy.errors, "\n".join(report) + "\n" + service.logs()
     # The busy window must have been busy throughout: the campaign outlasted it.
     assert after["status"] == "running" and after["progress"] < 1, (after, report)
