@@ -150,6 +150,24 @@ def _campaign_rows(database_url: str, campaign_id: int) -> tuple[int, int]:
         engine.dispose()
 
 
+def _until_final(
+    http: httpx.Client, path: str, stack: Stack, *, worker_alive: bool = False
+) -> dict[str, Any]:
+    """Poll a job's ``path`` until its status is final; return the last body.
+
+    ``worker_alive``: also fail at once if the worker process died meanwhile.
+    """
+    deadline = time.monotonic() + TIMEOUT_S
+    while True:
+        got: dict[str, Any] = http.get(path).json()
+        if got["status"] in ("succeeded", "failed", "cancelled"):
+            return got
+        assert time.monotonic() < deadline, f"{got}\n{stack.logs()}"
+        if worker_alive:
+            assert stack.worker.running(), stack.logs()
+        time.sleep(0.2)
+
+
 def _estimate_through_a_kill(stack: Stack, markers: Path) -> None:
     drive = recording(5, speed_kmh=50.0)
     with httpx.Client(base_url=stack.base_url, timeout=30) as http:
@@ -160,13 +178,7 @@ def _estimate_through_a_kill(stack: Stack, markers: Path) -> None:
         assert up.status_code == 201, up.text
         made = http.post(f"{API}/estimations", json={"measurement_id": up.json()["id"]})
         assert made.status_code == 202, made.text
-        deadline = time.monotonic() + TIMEOUT_S
-        while True:
-            got = http.get(f"{API}/estimations/{made.json()['id']}").json()
-            if got["status"] in ("succeeded", "failed", "cancelled"):
-                break
-            assert time.monotonic() < deadline, f"{got}\n{stack.logs()}"
-            time.sleep(0.2)
+        got = _until_final(http, f"{API}/estimations/{made.json()['id']}", stack)
         assert got["status"] == "succeeded", f"{got}\n{stack.logs()}"
         assert (markers / "estimation.mid_run").exists(), stack.logs()
         assert got["attempts"] == 2, got  # the killed one and the one that finished
@@ -230,14 +242,7 @@ def test_kills_at_each_point_lose_and_duplicate_nothing(setup: str, tmp_path: Pa
             campaign_id = listing["items"][0]["id"]
 
             # 3 and 4 happen in the worker on the way; the reaper sends what they lost.
-            deadline = time.monotonic() + TIMEOUT_S
-            while True:
-                got = http.get(f"{API}/campaigns/{campaign_id}").json()
-                if got["status"] in ("succeeded", "failed", "cancelled"):
-                    break
-                assert time.monotonic() < deadline, f"{got}\n{stack.logs()}"
-                assert stack.worker.running(), stack.logs()
-                time.sleep(0.2)
+            got = _until_final(http, f"{API}/campaigns/{campaign_id}", stack, worker_alive=True)
             assert got["status"] == "succeeded", f"{got}\n{stack.logs()}"
             for point in WORKER_POINTS[:2]:  # the campaign's; the estimation's comes later
                 assert (markers / point).exists(), f"{point} never fired\n{stack.logs()}"
