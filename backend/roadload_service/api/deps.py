@@ -72,10 +72,8 @@ async def get_session(request: Request) -> AsyncIterator[Session]:
     session: Session = factory()
     try:
         yield session
-    except BaseException:
+    finally:  # closing rolls back whatever was not committed
         await _close(session)
-        raise
-    await _close(session)
 
 
 async def _close(session: Session) -> None:
