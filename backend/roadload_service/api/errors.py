@@ -121,6 +121,16 @@ def validation_problem(errors: list[dict[str, Any]]) -> JSONResponse:
     )
 
 
+def validation_problem_error(errors: list[dict[str, Any]]) -> ProblemError:
+    """Return the 422 `ProblemError` listing ``errors``, with the body `validation_problem` has.
+
+    For validation a view does itself (a body it parses, a form's fields): the client gets
+    the same ``detail`` and ``errors`` as from a failed FastAPI validation.
+    """
+    detail = "; ".join(f"{e['loc']}: {e['msg']}" if e["loc"] else e["msg"] for e in errors)
+    return ProblemError(422, detail or "invalid request", title="Validation failed", errors=errors)
+
+
 async def _problem_error(request: Request, exc: Exception) -> JSONResponse:
     assert isinstance(exc, ProblemError)
     return problem_response(
@@ -180,7 +190,9 @@ async def _overflow(request: Request, exc: Exception) -> JSONResponse:
 async def _data_error(request: Request, exc: Exception) -> JSONResponse:
     # The database refused a value of the request that passed validation: PostgreSQL's
     # integer columns hold −2**31 … 2**31−1 (an id such as 2**31 in a path, query or body) and
-    # its text cannot hold NUL. The transaction is rolled back: nothing is stored.
+    # its text cannot hold NUL. The transaction is rolled back: nothing is stored. NUL is
+    # refused before storage on every backend (roadload_service.api.text), naming the field;
+    # this answer is the backstop for a way in that check does not cover.
     assert isinstance(exc, DataError)
     reason = str(exc.orig)
     logger.warning(

@@ -9,6 +9,7 @@ from fastapi import APIRouter, Query
 
 from roadload_service.api.deps import Admin, PageDep, SessionDep, paginated
 from roadload_service.api.errors import ProblemError
+from roadload_service.api.text import NulFreeStr
 from roadload_service.audit import service
 from roadload_service.audit.schemas import AuditEntryOut, AuditList
 
@@ -25,9 +26,9 @@ def list_audit(
     session: SessionDep,
     page: PageDep,
     actor_id: Annotated[int | None, Query()] = None,
-    object_type: Annotated[str | None, Query(max_length=64)] = None,
+    object_type: Annotated[NulFreeStr | None, Query(max_length=64)] = None,
     object_id: Annotated[int | None, Query()] = None,
-    action: Annotated[str | None, Query(max_length=64)] = None,
+    action: Annotated[NulFreeStr | None, Query(max_length=64)] = None,
     since: Annotated[datetime | None, Query(description="Inclusive, ISO 8601 with zone.")] = None,
     until: Annotated[datetime | None, Query(description="Exclusive, ISO 8601 with zone.")] = None,
 ) -> dict[str, object]:

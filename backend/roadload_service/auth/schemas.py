@@ -7,6 +7,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from roadload_service.api.text import NulFreeModel
 from roadload_service.auth.models import KeyScope, Role
 
 
@@ -37,8 +38,10 @@ class TokenOut(BaseModel):
     expires_in: int = Field(description="Seconds until the token expires.")
 
 
-class SignIn(BaseModel):
+class SignIn(NulFreeModel):
     """Browser sign-in credentials (JSON form of the ``/auth/session`` body)."""
+
+    nul_allowed = frozenset({"password"})
 
     username: str = Field(min_length=1, max_length=64)
     password: str = Field(min_length=1, max_length=1024)
@@ -52,8 +55,10 @@ class SessionOut(BaseModel):
     user: UserOut
 
 
-class UserCreate(BaseModel):
+class UserCreate(NulFreeModel):
     """A new user."""
+
+    nul_allowed = frozenset({"password"})
 
     model_config = ConfigDict(extra="forbid")
 
@@ -62,8 +67,10 @@ class UserCreate(BaseModel):
     role: Role = Role.VIEWER
 
 
-class UserPatch(BaseModel):
+class UserPatch(NulFreeModel):
     """Changes to a user; omitted fields stay as they are."""
+
+    nul_allowed = frozenset({"password"})
 
     model_config = ConfigDict(extra="forbid")
 
@@ -72,7 +79,7 @@ class UserPatch(BaseModel):
     password: str | None = Field(default=None, min_length=8, max_length=1024)
 
 
-class ApiKeyCreate(BaseModel):
+class ApiKeyCreate(NulFreeModel):
     """A key to issue; `owner_id` (admins only) issues it for another user."""
 
     model_config = ConfigDict(extra="forbid")

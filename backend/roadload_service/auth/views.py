@@ -20,6 +20,7 @@ from roadload_service.api.deps import (
 )
 from roadload_service.api.errors import ProblemError, validation_errors
 from roadload_service.api.limits import check_login_rate
+from roadload_service.api.text import require_nul_free
 from roadload_service.auth import service
 from roadload_service.auth.schemas import MeOut, SessionOut, SignIn, TokenOut, UserOut
 from roadload_service.auth.tokens import create_token, decode_token, new_csrf_token
@@ -41,6 +42,9 @@ def issue_token(
     request: Request,
 ) -> TokenOut:
     """Return a signed bearer token (HS256, ``sub`` = user id, expiring ``exp``, id ``jti``)."""
+    # As for the JSON sign-in (SignIn): a NUL in the name is a 422 on every backend, before
+    # the rate check, instead of a 401 on SQLite and a refused query on PostgreSQL.
+    require_nul_free({"username": form.username}, "body")
     check_login_rate(session, request, form.username)
     user = service.authenticate(session, form.username, form.password)
     if user is None:

@@ -11,6 +11,8 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from roadload_service.api.text import NulFreeModel
+
 CAMPAIGN_SETTING_NAMES: tuple[str, ...] = (
     "simulations_per_situation",
     "profile_length_km",
@@ -33,7 +35,7 @@ CAMPAIGN_SETTING_NAMES: tuple[str, ...] = (
 """Every `roadload.CampaignSettings` field; a test holds this list to the dataclass."""
 
 
-class CampaignSettingsIn(BaseModel):
+class CampaignSettingsIn(NulFreeModel):
     """The campaign settings of METHOD.md by their canonical names; all optional.
 
     Types are checked here, ranges by `roadload.CampaignSettings` itself, so a bad value gets
@@ -88,7 +90,7 @@ class CampaignCreate(CampaignSettingsIn):
     )
 
 
-class VariantCreate(BaseModel):
+class VariantCreate(NulFreeModel):
     """Body of ``POST /campaigns/{id}/variants``: what changes; everything else is shared."""
 
     # strict: a JSON true is not the seed 1, nor "4" four simulations, nor 2.0 a count.
@@ -165,7 +167,7 @@ class Figure(BaseModel):
     layout: dict[str, Any]
 
 
-class ComparisonCreate(BaseModel):
+class ComparisonCreate(NulFreeModel):
     """Body of ``POST /comparisons``."""
 
     # strict: a JSON true is not the seed 1, nor "4" four simulations, nor 2.0 a count.

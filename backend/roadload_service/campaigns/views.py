@@ -31,6 +31,7 @@ from roadload_service.api.deps import (
 from roadload_service.api.errors import ProblemError
 from roadload_service.api.idempotency import IdempotencyDep
 from roadload_service.api.limits import check_submission
+from roadload_service.api.text import NulFreeStr
 from roadload_service.campaigns import comparisons, plots, results, service
 from roadload_service.campaigns.schemas import (
     CampaignCreate,
@@ -49,7 +50,7 @@ from roadload_service.jobs.models import JobStatus
 router = APIRouter(tags=["campaigns"])
 
 Criterion = Annotated[
-    str | None, Query(max_length=64, description="Default: the campaign's first criterion.")
+    NulFreeStr | None, Query(max_length=64, description="Default: the campaign's first criterion.")
 ]
 
 EVENT_POLL_S = 0.5
@@ -130,7 +131,7 @@ def list_campaigns(
     session: SessionDep,
     page: PageDep,
     status: Annotated[JobStatus | None, Query()] = None,
-    region: Annotated[str | None, Query(max_length=64, description="Region name.")] = None,
+    region: Annotated[NulFreeStr | None, Query(max_length=64, description="Region name.")] = None,
     owner: Annotated[int | None, Query(description="Owner's user id.")] = None,
 ) -> dict[str, object]:
     """Return a page of campaigns matching the filters."""
@@ -454,7 +455,7 @@ def plot_contributions(
     session: SessionDep,
     settings: SettingsDep,
     criterion: Annotated[
-        str | None, Query(max_length=64, description="Default: every criterion.")
+        NulFreeStr | None, Query(max_length=64, description="Default: every criterion.")
     ] = None,
 ) -> dict[str, Any]:
     """Return the Plotly bar chart, one group of bars per criterion."""

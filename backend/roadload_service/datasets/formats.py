@@ -26,6 +26,7 @@ from collections.abc import Mapping
 from typing import Any
 
 from roadload import PAYLOADS, ROAD_TYPES, SITUATIONS
+from roadload_service.api.text import NUL_MESSAGE, find_nul
 
 STAT_KEYS = ("S0_mean", "S0_std", "theta_mean", "theta_std", "speed_mean", "speed_std")
 USAGE_COLUMNS = tuple(f"usage_{p}" for p in PAYLOADS)
@@ -47,10 +48,23 @@ def _number(text: str, where: str) -> float:
     return value
 
 
+def _check_nul(rows: list[list[str]], header: list[str]) -> None:
+    # Every cell here is a road type or a number, so a NUL would be refused anyway, but as
+    # "not a number" or a wrong header; this names the rule, as for JSON bodies
+    # (roadload_service.api.text), whichever database stores the version.
+    for line, row in enumerate(rows, start=1):
+        for column, cell in enumerate(row):
+            if find_nul(cell) is not None:
+                name = header[column] if line > 1 and column < len(header) else column + 1
+                where = "header" if line == 1 else f"row {line}, {name}"
+                raise CsvFormatError(f"{where}: {NUL_MESSAGE}")
+
+
 def _reader(text: str) -> tuple[list[str], list[list[str]]]:
     rows = [row for row in csv.reader(io.StringIO(text)) if any(cell.strip() for cell in row)]
     if not rows:
         raise CsvFormatError("empty CSV")
+    _check_nul(rows, [cell.strip() for cell in rows[0]])
     header = [cell.strip() for cell in rows[0]]
     return header, rows[1:]
 

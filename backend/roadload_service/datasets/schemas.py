@@ -14,10 +14,12 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from roadload_service.api.text import NulFreeModel
+
 _DATASET_DOC = "One region of reference_campaign.json (keys and units as there)."
 
 
-class RegionCreate(BaseModel):
+class RegionCreate(NulFreeModel):
     """A new region with its first dataset version."""
 
     model_config = ConfigDict(extra="forbid")
@@ -29,7 +31,7 @@ class RegionCreate(BaseModel):
     source: str = Field(default="", max_length=10_000)
 
 
-class VersionCreate(BaseModel):
+class VersionCreate(NulFreeModel):
     """A new dataset version of a region."""
 
     model_config = ConfigDict(extra="forbid")

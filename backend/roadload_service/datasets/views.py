@@ -28,6 +28,7 @@ from roadload_service.api.idempotency import (
     IdempotencyDep,
     fingerprint_of,
 )
+from roadload_service.api.text import NulFreeStr, require_nul_free
 from roadload_service.datasets import catalog, formats
 from roadload_service.datasets.models import DatasetVersion, Region
 from roadload_service.datasets.schemas import (
@@ -399,7 +400,7 @@ async def import_version(
     session: SessionDep,
     settings: SettingsDep,
     idem: DeferredIdempotencyDep,
-    reason: Annotated[str, Query(min_length=1, max_length=10_000)],
+    reason: Annotated[NulFreeStr, Query(min_length=1, max_length=10_000)],
     format: Annotated[Literal["json", "csv"], Query()] = "json",
 ) -> Response:
     """Parse the body, then store it as the region's next version."""
@@ -424,6 +425,8 @@ async def import_version(
                 raise ProblemError(422, f"body: invalid JSON ({exc})") from exc
             if not isinstance(parsed, dict) or not isinstance(parsed.get("dataset"), dict):
                 raise ProblemError(422, "body.dataset: required, an object")
+            # Parsed here, not by a schema: the NUL rule of every JSON body is applied here.
+            require_nul_free(parsed, "body")
             data = parsed["dataset"]
             source = str(parsed.get("source") or "")
     except formats.CsvFormatError as exc:
@@ -496,7 +499,7 @@ async def upload_survey(
     session: SessionDep,
     settings: SettingsDep,
     idem: DeferredIdempotencyDep,
-    reason: Annotated[str, Query(min_length=1, max_length=10_000)],
+    reason: Annotated[NulFreeStr, Query(min_length=1, max_length=10_000)],
     surveyed_customers: Annotated[int | None, Query(ge=1)] = None,
 ) -> Response:
     """Parse the CSV and store the latest tables with these survey rows as a new version."""

@@ -7,8 +7,10 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from roadload_service.api.text import NulFreeModel
 
-class EstimationCreate(BaseModel):
+
+class EstimationCreate(NulFreeModel):
     """Body of ``POST /estimations``."""
 
     model_config = ConfigDict(extra="forbid")
@@ -83,7 +85,7 @@ class EstimationList(BaseModel):
     offset: int
 
 
-class FromEstimations(BaseModel):
+class FromEstimations(NulFreeModel):
     """Body of ``POST /regions/{id}/versions/from-estimations``."""
 
     model_config = ConfigDict(extra="forbid")

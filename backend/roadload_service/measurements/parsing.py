@@ -15,6 +15,7 @@ import numpy as np
 
 from roadload import Channel, ChannelMap, MeasurementError, read_measurement
 from roadload import Measurement as CoreMeasurement
+from roadload_service.api.text import NUL, NUL_MESSAGE, find_nul
 from roadload_service.measurements.schemas import MeasurementMetadata
 
 _EMPTY = np.empty(0, dtype=np.float64)
@@ -51,16 +52,77 @@ def read_file(path: Path, file_format: str, options: dict[str, Any]) -> CoreMeas
         One line naming what is wrong; it starts with ``upload:`` (the file is read as bytes,
         so no server path appears in the message).
     """
+    data = path.read_bytes()
+    if file_format != "mdf":
+        _check_csv_nul(data, options.get("delimiter") or ",")
     # Bytes, not the path: the readers prefix their message with the source's name, and the
     # temporary file's path is none of the client's business.
-    return read_measurement(
-        path.read_bytes(),
+    measurement = read_measurement(
+        data,
         "mdf" if file_format == "mdf" else "csv",
         delimiter=options.get("delimiter") or ",",
         decimal=options.get("decimal") or ".",
         sample_rate=options.get("sample_rate_hz"),
         time_channel=options.get("time_channel"),
     )
+    check_text(measurement)
+    return measurement
+
+
+def _check_csv_nul(data: bytes, delimiter: str) -> None:
+    """Refuse a CSV text with a stray NUL, naming the header column or the line.
+
+    The CSV reader calls any NUL near the start "binary content", which is right for a PNG
+    sent as .csv but hides a channel name with a NUL in an otherwise good file. So a file
+    that is text apart from a few NULs (UTF-8, no other control characters, NUL a small part
+    of it: a UTF-16 file is half NULs) is refused here by the NUL rule; anything else is left
+    to the reader.
+    """
+    nuls = data.count(b"\x00")
+    if nuls == 0 or nuls * 10 > len(data):
+        return
+    try:
+        text = data.decode("utf-8-sig")
+    except UnicodeDecodeError:
+        return
+    if any(ord(c) < 32 and c not in "\t\r\n\x00" for c in text):
+        return
+    at = text.index(NUL)
+    line_start = text.rfind("\n", 0, at) + 1
+    line = text.count("\n", 0, at) + 1
+    if line == 1:
+        header = text[: text.find("\n") if "\n" in text else len(text)].rstrip("\r")
+        column = text.count(delimiter, 0, at) + 1
+        name = header.split(delimiter)[column - 1].strip().replace(NUL, "\\u0000")
+        where = f'header column {column} "{name}" (a channel name)'
+    else:
+        where = f"line {line}, character {at - line_start + 1}"
+    raise MeasurementError(f"upload: {where}: {NUL_MESSAGE}")
+
+
+def check_text(measurement: CoreMeasurement) -> None:
+    r"""Refuse a recording whose channel names or units hold a NUL (U+0000).
+
+    They are stored with the row (the summary), and PostgreSQL cannot store NUL while SQLite
+    would: refusing it here gives one answer on both backends. The CSV reader refuses NUL
+    bytes at the start of a file as binary content, but an MDF4 file carries its names in
+    blocks of its own, so the check is on what the readers return, whatever the format.
+
+    Raises
+    ------
+    roadload.MeasurementError
+        ``upload: channel 2 "a\u0000b": name: text must not contain NUL (U+0000)``;
+        `message` puts the client's file name in place of ``upload``.
+    """
+    for index, (name, channel) in enumerate(measurement.channels.items(), start=1):
+        # The SI unit and the dimension are the reader's own words, derived from the unit in
+        # the file; only what was copied from the file can hold a NUL.
+        for member, text in (("name", name), ("unit", channel.original_unit)):
+            if find_nul(text) is not None:
+                shown = name.replace(NUL, "\\u0000")
+                raise MeasurementError(
+                    f'upload: channel {index} "{shown}": {member}: {NUL_MESSAGE}'
+                )
 
 
 def message(exc: MeasurementError, filename: str) -> str:

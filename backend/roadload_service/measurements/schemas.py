@@ -8,12 +8,13 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 from roadload import ROAD_TYPES
+from roadload_service.api.text import NulFreeModel
 
 RoadType = Literal["city", "country", "highway", "mountain", "off_road"]
 assert set(RoadType.__args__) == set(ROAD_TYPES)  # type: ignore[attr-defined]
 
 
-class MeasurementMetadata(BaseModel):
+class MeasurementMetadata(NulFreeModel):
     """The JSON ``metadata`` form field of an upload."""
 
     model_config = ConfigDict(extra="forbid")
@@ -49,7 +50,7 @@ class MeasurementMetadata(BaseModel):
     )
 
 
-class MeasurementPatch(BaseModel):
+class MeasurementPatch(NulFreeModel):
     """Fields of a measurement that may change after the upload (absent: unchanged)."""
 
     model_config = ConfigDict(extra="forbid")

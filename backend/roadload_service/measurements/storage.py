@@ -19,6 +19,8 @@ from typing import BinaryIO
 from python_multipart.multipart import MultipartParser, parse_options_header
 from starlette.concurrency import run_in_threadpool
 
+from roadload_service.api.text import NUL, NUL_MESSAGE
+
 MEASUREMENT_DIR = "measurements"
 """Sub-directory of the data directory holding the uploaded files."""
 
@@ -142,6 +144,11 @@ class _Receiver:
                 self._fail(UploadError(f"form field {name!r}: send exactly one file"))
                 return
             original = _safe_name(filename.decode("utf-8", "replace"))
+            if NUL in original:
+                # Stored as the row's original_filename: refused on every backend alike, as
+                # PostgreSQL could not store it (roadload_service.api.text).
+                self._fail(UploadError(f"file name: {NUL_MESSAGE}"))
+                return
             extension = Path(original).suffix.lower()
             if extension not in FORMATS:
                 allowed = ", ".join(sorted(FORMATS))

@@ -12,10 +12,12 @@ from datetime import datetime
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from roadload_service.api.text import NulFreeModel
+
 _NAME = Field(min_length=1, max_length=128)
 
 
-class VehicleCreate(BaseModel):
+class VehicleCreate(NulFreeModel):
     """A new vehicle: a `name` and the ``vehicle.json`` parameters."""
 
     # The parameters are validated by roadload itself (its messages reach the client).
@@ -29,7 +31,7 @@ class VehicleCreate(BaseModel):
     tyre_stiffness_n_per_m: float
 
 
-class VehiclePatch(BaseModel):
+class VehiclePatch(NulFreeModel):
     """Changes to a vehicle; omitted parameters stay. `sprung_mass_kg` is replaced whole."""
 
     model_config = ConfigDict(extra="allow")

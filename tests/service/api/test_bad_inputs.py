@@ -93,6 +93,271 @@ def _json(value: Any) -> bytes:
     return json.dumps(value, allow_nan=True).encode()
 
 
+NUL_RULE = "text must not contain NUL (U+0000)"
+"""The refusal of a NUL, the same on SQLite (which could store it) and PostgreSQL (which not)."""
+
+BOUNDARY = "nul-boundary-7f3a"
+GOOD_CSV = b"time_s,speed_kmh\n" + b"".join(f"{k / 100},50.0\n".encode() for k in range(40))
+
+
+def _multipart(
+    content: bytes = GOOD_CSV, *, filename: bytes = b"drive.csv", metadata: bytes = b"{}"
+) -> bytes:
+    """A measurement upload written by hand: a client library would escape a NUL in a name."""
+    return (
+        f"--{BOUNDARY}\r\n".encode()
+        + b'Content-Disposition: form-data; name="metadata"\r\n\r\n'
+        + metadata
+        + f"\r\n--{BOUNDARY}\r\n".encode()
+        + b'Content-Disposition: form-data; name="file"; filename="'
+        + filename
+        + b'"\r\nContent-Type: text/csv\r\n\r\n'
+        + content
+        + f"\r\n--{BOUNDARY}--\r\n".encode()
+    )
+
+
+MULTIPART = f"multipart/form-data; boundary={BOUNDARY}"
+
+# Text with U+0000 by every way text reaches the database. PostgreSQL cannot store NUL and
+# SQLite would, so each is refused before storage, naming the field, on both backends.
+NUL_CASES: list[Case] = [
+    Case(
+        "NUL in a vehicle name",
+        "POST",
+        "/vehicles",
+        422,
+        f"body.name: {NUL_RULE}",
+        json_body={**VEHICLE, "name": "nul\u0000name"},
+    ),
+    Case(
+        "NUL in an extra vehicle key",
+        "POST",
+        "/vehicles",
+        422,
+        f"{NUL_RULE} (at x\\u0000)",
+        json_body={**VEHICLE, "x\u0000": 1.0},
+    ),
+    Case(
+        "NUL in a campaign name",
+        "POST",
+        "/campaigns",
+        422,
+        f"body.name: {NUL_RULE}",
+        json_body={"region": "A", "name": "a\u0000"},
+    ),
+    Case(
+        "NUL in a campaign's region name",
+        "POST",
+        "/campaigns",
+        422,
+        f"body.region: {NUL_RULE}",
+        json_body={"region": "A\u0000"},
+    ),
+    Case(
+        "NUL in a campaign criterion",
+        "POST",
+        "/campaigns",
+        422,
+        f"body.criteria: {NUL_RULE} (at 0)",
+        json_body={"region": "A", "criteria": ["sprung_acceleration\u0000"]},
+    ),
+    Case(
+        "NUL in a vehicle override key",
+        "POST",
+        "/campaigns",
+        422,
+        f"body.vehicle_overrides: {NUL_RULE}",
+        json_body={"region": "A", "vehicle_overrides": {"tyre\u0000": 1.0}},
+    ),
+    Case(
+        "NUL in a comparison criterion",
+        "POST",
+        "/comparisons",
+        422,
+        f"body.criterion: {NUL_RULE}",
+        json_body={"campaign_ids": [1], "reference_campaign_id": 1, "criterion": "x\u0000"},
+    ),
+    Case(
+        "NUL in a region description",
+        "POST",
+        "/regions",
+        422,
+        f"body.description: {NUL_RULE}",
+        json_body={"name": "nul-region", "description": "d\u0000", "dataset": REGION_A},
+    ),
+    Case(
+        "NUL deep in a dataset",
+        "POST",
+        "/regions/{region}/versions",
+        422,
+        f"body.dataset: {NUL_RULE} (at road_types.city.S0_mean)",
+        json_body={
+            "reason": "r",
+            "dataset": _dataset(a=_set("road_types.city.S0_mean", "1\u0000")),
+        },
+    ),
+    Case(
+        "NUL in a version reason",
+        "POST",
+        "/regions/{region}/versions",
+        422,
+        f"body.reason: {NUL_RULE}",
+        json_body={"reason": "r\u0000", "dataset": REGION_A},
+    ),
+    Case(
+        "NUL in the reason of a version from estimations",
+        "POST",
+        "/regions/{region}/versions/from-estimations",
+        422,
+        f"body.reason: {NUL_RULE}",
+        json_body={"reason": "r\u0000"},
+    ),
+    Case(
+        "NUL in a user name",
+        "POST",
+        "/users",
+        422,
+        "body.username",
+        json_body={"username": "u\u0000", "password": "p" * 12},
+    ),
+    Case(
+        "NUL in an API key name",
+        "POST",
+        "/api-keys",
+        422,
+        f"body.name: {NUL_RULE}",
+        json_body={"name": "k\u0000"},
+    ),
+    Case(
+        "NUL in a sign-in name (JSON)",
+        "POST",
+        "/auth/session",
+        422,
+        f"body.username: {NUL_RULE}",
+        json_body={"username": "a\u0000", "password": "whatever"},
+    ),
+    Case(
+        "NUL in a sign-in name (form)",
+        "POST",
+        "/auth/token",
+        422,
+        f"body.username: {NUL_RULE}",
+        raw=b"username=a%00b&password=whatever",
+        content_type="application/x-www-form-urlencoded",
+    ),
+    Case(
+        "NUL in the reason query of a survey upload",
+        "POST",
+        "/regions/{region}/survey",
+        422,
+        f"query.reason: {NUL_RULE}",
+        raw=b"city:0%\n100\n",
+        content_type="text/csv",
+        query={"reason": "survey\u0000"},
+    ),
+    Case(
+        "NUL in the reason query of a CSV import",
+        "POST",
+        "/regions/{region}/versions/import",
+        422,
+        f"query.reason: {NUL_RULE}",
+        raw=b"road_type\n",
+        content_type="text/csv",
+        query={"reason": "import\u0000", "format": "csv"},
+    ),
+    Case(
+        "NUL in the source of a JSON import",
+        "POST",
+        "/regions/{region}/versions/import",
+        422,
+        f"body.source: {NUL_RULE}",
+        json_body={"dataset": REGION_A, "source": "s\u0000"},
+        query={"reason": "import", "format": "json"},
+    ),
+    Case(
+        "NUL in a tables CSV",
+        "POST",
+        "/regions/{region}/versions/import",
+        422,
+        f"row 2, S0_mean: {NUL_RULE}",
+        raw=b"road_type,S0_mean\ncity,1\x00\n",
+        content_type="text/csv",
+        query={"reason": "import", "format": "csv"},
+    ),
+    Case(
+        "NUL in a survey CSV header",
+        "POST",
+        "/regions/{region}/survey",
+        422,
+        f"header: {NUL_RULE}",
+        raw=b"city:0%\x00\n100\n",
+        content_type="text/csv",
+        query={"reason": "survey"},
+    ),
+    Case(
+        "NUL in a query filter",
+        "GET",
+        "/campaigns",
+        422,
+        f"query.region: {NUL_RULE}",
+        query={"region": "A\u0000"},
+    ),
+    Case(
+        "NUL in an audit filter",
+        "GET",
+        "/audit",
+        422,
+        f"query.action: {NUL_RULE}",
+        query={"action": "x\u0000"},
+    ),
+    Case(
+        "NUL in upload metadata",
+        "POST",
+        "/measurements",
+        422,
+        f"metadata.notes: {NUL_RULE}",
+        raw=_multipart(metadata=b'{"notes": "n\\u0000"}'),
+        content_type=MULTIPART,
+    ),
+    Case(
+        "NUL in an upload's channel map",
+        "POST",
+        "/measurements",
+        422,
+        f"metadata.channel_map: {NUL_RULE} (at speed)",
+        raw=_multipart(metadata=b'{"channel_map": {"speed": "speed\\u0000"}}'),
+        content_type=MULTIPART,
+    ),
+    Case(
+        "NUL in an upload's time channel",
+        "POST",
+        "/measurements",
+        422,
+        f"metadata.time_channel: {NUL_RULE}",
+        raw=_multipart(metadata=b'{"time_channel": "time_s\\u0000"}'),
+        content_type=MULTIPART,
+    ),
+    Case(
+        "NUL in an upload's file name",
+        "POST",
+        "/measurements",
+        422,
+        f"file name: {NUL_RULE}",
+        raw=_multipart(filename=b"dri\x00ve.csv"),
+        content_type=MULTIPART,
+    ),
+    Case(
+        "NUL in an uploaded CSV's channel name",
+        "POST",
+        "/measurements",
+        422,
+        f'drive.csv: header column 2 "speed\\u0000_kmh" (a channel name): {NUL_RULE}',
+        raw=_multipart(GOOD_CSV.replace(b"speed_kmh", b"speed\x00_kmh")),
+        content_type=MULTIPART,
+    ),
+]
+
 CASES: list[Case] = [
     # -- malformed, truncated, empty, wrong type of body ----------------------------------------
     Case("truncated JSON", "POST", "/vehicles", 422, "json", raw=b'{"name": "x", "sprung'),
@@ -363,6 +628,7 @@ CASES: list[Case] = [
         content_type="text/csv",
         query={"reason": "import", "format": "csv"},
     ),
+    *NUL_CASES,
 ]
 
 
@@ -431,9 +697,9 @@ def test_values_the_database_cannot_hold_are_a_4xx_and_store_nothing(
     """Ids past PostgreSQL's int4 columns and text with NUL: refused, never a 500.
 
     The fuzzer found both on PostgreSQL (``integer out of range`` and ``cannot contain NUL``
-    from the driver). SQLite holds 64-bit integers and NUL in text, so there the id names no
-    row (404) and a NUL is stored as sent; what both backends share is a 4xx or a success,
-    with nothing half-stored.
+    from the driver). SQLite holds 64-bit integers, so there the id names no row (404). It
+    would store a NUL too, but text with NUL is refused before any database sees it, so
+    that answer is the same on both backends: a 422 naming the field, nothing stored.
     """
     big = 2**31
     postgres = backend == "postgresql"
@@ -447,13 +713,11 @@ def test_values_the_database_cannot_hold_are_a_4xx_and_store_nothing(
         assert_problem(listed, 422, "outside the stored range")
     else:
         assert listed.status_code == 200 and listed.json()["items"] == []
+    # NUL: the same refusal on both backends (NUL_CASES covers every other way in).
     before = _snapshot(engine, settings.data_dir)
     named = client.post(
         f"{V1}/vehicles", json={**VEHICLE, "name": "nul\u0000name"}, headers=admin.headers
     )
-    if postgres:
-        assert_problem(named, 422, "NUL character")
-        assert _snapshot(engine, settings.data_dir) == before
-    else:
-        assert named.status_code == 201, named.text
-        assert named.json()["name"] == "nul\u0000name"
+    problem = assert_problem(named, 422, f"body.name: {NUL_RULE}")
+    assert problem["errors"] == [{"loc": "body.name", "msg": NUL_RULE, "type": "string_nul"}]
+    assert _snapshot(engine, settings.data_dir) == before

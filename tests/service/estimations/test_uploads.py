@@ -101,6 +101,21 @@ BAD_FILES = {
         {"channel_map": {"speed": "speed_kmh", "wheel": "acc_body"}},
         "unknown role 'wheel'",
     ),
+    # NUL (U+0000): SQLite would store it in the channel names, PostgreSQL could not; so a
+    # 422 naming the channel or line on both backends.
+    "NUL in a CSV channel name": (
+        _csv().replace(b"speed_kmh", b"speed\x00_kmh", 1),
+        "drive.csv",
+        {},
+        'drive.csv: header column 2 "speed\\u0000_kmh" (a channel name): text must not '
+        "contain NUL (U+0000)",
+    ),
+    "NUL in a CSV unit": (
+        _csv(units="s,km/h\x00,mm,g"),
+        "drive.csv",
+        {},
+        "drive.csv: line 2, character 7: text must not contain NUL (U+0000)",
+    ),
     "no time column and no rate": (
         b"a,b\n" + b"".join(f"{k},{k}\n".encode() for k in range(40)),
         "drive.csv",
@@ -171,6 +186,25 @@ def test_mdf4_upload_brings_channels_onto_one_time_base(
     assert detected["format"] == "mdf"
     assert {c["name"] for c in detected["channels"]} == {"acc_body", "speed_kmh"}
     assert detected["sample_rate_hz"] == pytest.approx(200.0)
+
+
+def test_mdf4_names_end_at_a_nul_so_none_is_stored(client: StrictClient, engineer: Actor) -> None:
+    """MDF4 text blocks are NUL-terminated: a name written with a NUL reads back cut there.
+
+    So an MDF4 file cannot carry a NUL into the stored channel names; the parsers' NUL check
+    (`parsing.check_text`) stays as the guard for any reader that did pass one through.
+    """
+    from asammdf import MDF, Signal
+
+    mdf = MDF(version="4.10")
+    t = np.arange(0.0, 1.0, 0.005)
+    mdf.append([Signal(np.sin(t), t, name="acc\x00body", unit="m/s^2")])
+    buf = io.BytesIO()
+    mdf.save(buf)
+    response = upload(client, engineer, buf.getvalue(), name="run.mf4")
+    assert response.status_code == 201, response.text
+    names = [c["name"] for c in response.json()["detected"]["channels"]]
+    assert "acc" in names and not any("\x00" in n for n in names)
 
 
 def test_sample_rate_option_gives_the_time_base(client: StrictClient, engineer: Actor) -> None:
