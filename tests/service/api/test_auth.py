@@ -1,7 +1,10 @@
 from __future__ import annotations
 
+import threading
 import uuid
+from concurrent.futures import ThreadPoolExecutor
 from datetime import UTC, datetime, timedelta
+from pathlib import Path
 
 import jwt
 from fastapi import FastAPI
@@ -97,6 +100,22 @@ def test_signing_key_is_persisted(settings: Settings) -> None:
     path = settings.data_dir / "secret_key"
     assert signing_key(settings) == signing_key(settings) == path.read_text().strip()
     assert path.stat().st_mode & 0o777 == 0o600
+
+
+def test_processes_starting_together_agree_on_one_signing_key(tmp_path: Path) -> None:
+    # API processes (`roadload api --processes N`) start at once on a fresh data directory:
+    # every one must end up with the same key, and no draft file is left behind.
+    settings = Settings(data_dir=tmp_path / "fresh", database_url="sqlite://")
+    barrier = threading.Barrier(8)
+
+    def generate() -> str:
+        barrier.wait()
+        return signing_key(settings)
+
+    with ThreadPoolExecutor(8) as pool:
+        keys = set(pool.map(lambda _: generate(), range(8)))
+    assert len(keys) == 1 and len(keys.pop()) >= 32
+    assert [p.name for p in (tmp_path / "fresh").iterdir()] == ["secret_key"]
 
 
 def test_cookie_session_and_csrf(client: StrictClient, engineer: Actor) -> None:
