@@ -311,11 +311,17 @@ def _cmd_api(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, _exit_cleanly)
     # Production: migrations are a separate, one-shot step (`roadload db upgrade`), so several
     # API replicas never race to migrate; --migrate is for single-machine setups.
+    # --processes N > 1: uvicorn's supervisor binds the socket once and runs N processes that
+    # accept from it, restarting one that dies. Each process has its own connection pool and
+    # threads; what they share (rate buckets, revoked tokens, idempotency keys, the signing
+    # key) lives in the database or the data directory, so any process may answer any request.
+    # Python runs one thread of a process at a time, so processes are what use more cores.
     uvicorn.run(
         API_FACTORY,
         factory=True,
         host=args.host,
         port=args.port,
+        workers=args.processes,
         log_level=args.log_level,
         # Behind a reverse proxy, the client address and scheme come from its headers.
         proxy_headers=True,
@@ -751,6 +757,13 @@ def register(sub: argparse._SubParsersAction[Any]) -> None:
     api.add_argument("--port", type=_port, default=8000, help="[8000]")
     api.add_argument(
         "--migrate", action="store_true", help="migrate and seed the database before serving"
+    )
+    api.add_argument(
+        "--processes",
+        type=_positive_int,
+        default=1,
+        metavar="N",
+        help="API processes sharing the port (more use more cores) [1]",
     )
     api.add_argument("--log-level", choices=_LOG_LEVELS, default="info", help="[info]")
     api.add_argument(

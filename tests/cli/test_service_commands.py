@@ -742,6 +742,65 @@ def test_api_command_serves_the_app(tmp_path: Path, procs: Procs) -> None:
     assert proc.wait(30) == 0, log.read_text()
 
 
+def _token_of(base: str, username: str, password: str) -> str:
+    status, body = http(
+        "POST", base + "/api/v1/auth/token", {"username": username, "password": password}
+    )
+    assert status == 200, status
+    return str(body["access_token"])
+
+
+def _me(base: str, token: str) -> int:
+    request = urllib.request.Request(
+        base + "/api/v1/auth/me", headers={"Authorization": f"Bearer {token}"}
+    )
+    try:
+        with urllib.request.urlopen(request, timeout=5) as response:
+            return int(response.status)
+    except urllib.error.HTTPError as exc:
+        return exc.code
+
+
+def _api_children(pid: int) -> set[int]:
+    # uvicorn's supervisor spawns its server processes with multiprocessing (``spawn``); its
+    # resource tracker is a child too and serves nothing.
+    return {c for c in children(pid) if "resource_tracker" not in cmdline(c)}
+
+
+def test_api_processes_share_the_port_and_are_restarted(tmp_path: Path, procs: Procs) -> None:
+    port = free_port()
+    password = "processes-share-a-key"
+    env = subprocess_env(ROADLOAD_DATA_DIR=str(tmp_path / "data"), ROADLOAD_ADMIN_PASSWORD=password)
+    log = tmp_path / "api.log"
+    argv = [*roadload_exe(), "api", "--port", str(port), "--migrate", "--processes", "2"]
+    proc = procs.start(argv, env, log)
+    base = f"http://127.0.0.1:{port}"
+    wait_for("/healthz", lambda: http("GET", base + "/healthz")[0] == 200, 90)
+    servers = wait_for(
+        "two API processes",
+        lambda: (s := _api_children(proc.pid)) and (s if len(s) == 2 else None),
+        60,
+    )
+    procs.seen |= servers
+    # Both started from one data directory with no configured key: they signed with the same
+    # generated one, so a token from one process is honoured by the other. Many requests on
+    # fresh connections land on both (the kernel hands accepted connections to either).
+    token = _token_of(base, "admin", password)
+    assert all(_me(base, token) == 200 for _ in range(20))
+    victim = min(servers)
+    os.kill(victim, signal.SIGKILL)
+    replaced = wait_for(
+        "a replacement API process",
+        lambda: (s := _api_children(proc.pid)) and len(s) == 2 and victim not in s and s,
+        60,
+    )
+    procs.seen |= replaced
+    wait_for("/healthz after the restart", lambda: http("GET", base + "/healthz")[0] == 200, 30)
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(30) == 0, log.read_text()
+    wait_for("the API processes to exit", lambda: not any(alive(p) for p in procs.seen), 15)
+
+
 def _celery_child(serve_pid: int) -> int:
     found = [p for p in children(serve_pid) if "celery" in cmdline(p)]
     return found[0] if len(found) == 1 else 0
