@@ -22,6 +22,7 @@ from roadload_service.api.bodies import BodyLimitMiddleware
 from roadload_service.api.errors import install_problem_handlers
 from roadload_service.api.idempotency import install_idempotency
 from roadload_service.api.limits import install_limits
+from roadload_service.api.timing import ServerTimingMiddleware
 from roadload_service.db import create_db_engine, read_only, session_factory
 from roadload_service.frontend import mount_frontend
 from roadload_service.settings import Settings, get_settings
@@ -115,6 +116,8 @@ def create_app(settings: Settings | None = None, *, engine: Engine | None = None
         redoc_url=None,
     )
     app.add_middleware(BodyLimitMiddleware, exempt=_streams_its_body)
+    # Outside every other middleware but CORS: the time it reports covers all of them.
+    app.add_middleware(ServerTimingMiddleware)
     if settings.cors_origins:
         # Added last, so outermost: a preflight is answered before any other middleware.
         # Credentials stay off: a page of another origin may send a bearer token or an API
@@ -125,7 +128,7 @@ def create_app(settings: Settings | None = None, *, engine: Engine | None = None
             allow_credentials=False,
             allow_methods=["GET", "HEAD", "POST", "PATCH", "DELETE"],
             allow_headers=["Authorization", "X-API-Key", "Content-Type", "Idempotency-Key"],
-            expose_headers=["Location", "Retry-After", "Content-Disposition"],
+            expose_headers=["Location", "Retry-After", "Content-Disposition", "Server-Timing"],
             max_age=600,
         )
     app.state.settings = settings
