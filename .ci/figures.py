@@ -35,6 +35,10 @@ EXPECTED: tuple[str, ...] = (
     "load p99 busy",
     "load errors busy",
     "load p95 busy / idle",
+    "load service p95 idle",
+    "load service p95 busy",
+    "load generator late > 20 ms idle",
+    "load generator late > 20 ms busy",
 )
 """Rows printed even when absent, so a suite that silently stopped recording shows."""
 
@@ -60,9 +64,7 @@ class Row:
 
     def sources(self) -> str:
         """Return ``context: value`` per context, folded, in alphabetical order."""
-        return ", ".join(
-            f"{c}: {_number(self.fold(v))}" for c, v in sorted(self.contexts.items())
-        )
+        return ", ".join(f"{c}: {_number(self.fold(v))}" for c, v in sorted(self.contexts.items()))
 
 
 def load(directory: Path) -> dict[str, Row]:

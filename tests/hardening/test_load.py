@@ -1,18 +1,20 @@
 """Open-loop load on loopback: read latencies with the workers idle and while a campaign runs.
 
-A real ``roadload api`` and ``roadload worker --concurrency 2 --nice 10`` (the embedded
-setup: SQLite app database, SQLite broker, the worker at the lower priority ``roadload serve``
-gives it) serve a fixed mix of dataset, result and plot reads at a fixed rate for a fixed
-window (``ROADLOAD_LOAD_SECONDS``, default 30): once with the workers idle, once while a
-campaign sized from a measured small one keeps both pool processes busy for longer than the
-window.
+A real ``roadload api --processes 2`` and ``roadload worker --concurrency 2 --nice 10`` (the
+embedded setup: SQLite app database, SQLite broker, the worker at the lower priority
+``roadload serve`` gives it) serve a fixed mix of dataset, result and plot reads at a fixed
+rate for a fixed window (``ROADLOAD_LOAD_SECONDS``, default 30): once with the workers idle,
+once while a campaign sized from a measured small one keeps both pool processes busy for
+longer than the window.
 
-The rate is 100 requests/s (the issue's example), or half the API's capacity for this mix as
-measured alone on this machine, whichever is lower; ``ROADLOAD_LOAD_RATE`` fixes it instead.
-The machines this runs on differ by a factor of two or three in the cost of a request (thread
-hand-offs in a VM): at 100/s a slow one runs its single API process at 70 % load and more,
-where a burst no longer drains and the window collapses into timeouts, which measures the
-machine, not the service. At half capacity a window measures latency under a steady load.
+The rate is 100 requests/s (the issue's example), unless that is more than half the API's
+capacity for this mix on this machine: the time of each read alone, times the API processes
+that have a core each. ``ROADLOAD_LOAD_RATE`` fixes it instead. The machines this runs on
+differ by a factor of two or three in the cost of a request (thread hand-offs in a VM); one
+API process on a slow one runs at 70 % load and more at 100/s, where a burst no longer drains
+and the window collapses into timeouts, which measures the machine, not the service. Two
+processes (one per core) keep 100/s at about half load even there. The report says which
+rate ran and why.
 
 Open loop: request ``i`` is sent at ``t0 + i / rate`` whether or not earlier ones have been
 answered, and its latency is counted from that scheduled moment, so a stalled server shows as
@@ -20,15 +22,22 @@ latency instead of silently lowering the offered rate (coordinated omission). Ea
 has a connection of its own, sent with plain asyncio streams (see `_get`). Between the
 windows the server is given time to drain what an overloaded window left queued.
 
+The tail has two parts, reported apart: the service's own time (its ``Server-Timing``
+header) and everything around it. These machines are microVMs whose vCPUs stall for 10 to
+70 ms every half second or so even with nothing running (a 1 ms sleep loop shows it); a stall
+of the generator makes every request due in it late before it is sent, so the report counts
+the requests the generator itself sent over 20 ms late.
+
 The test fails on errors only (any non-200 answer, timeout or connection error, in either
-window) and on a busy window whose campaign did not outlast it; the latencies are printed and
-recorded as figures, to be judged against the issue's goals (p95 ≤ 100 ms idle, ≤ 3× that
-busy).
+window), on an answer without ``Server-Timing``, and on a busy window whose campaign did not
+outlast it; the latencies are printed and recorded as figures, to be judged against the
+issue's goals (p95 ≤ 100 ms idle, ≤ 3× that busy).
 """
 
 from __future__ import annotations
 
 import asyncio
+import gc
 import math
 import os
 import subprocess
@@ -61,7 +70,9 @@ FIXED_RATE = os.environ.get("ROADLOAD_LOAD_RATE")
 MAX_RATE = 100.0
 """Requests/s at most (the issue's example rate)."""
 LOAD_FRACTION = 0.5
-"""The rate as a fraction of the capacity measured alone, when that is below `MAX_RATE`."""
+"""The highest fraction of the estimated capacity offered; below `MAX_RATE` on a slow machine."""
+API_PROCESSES = int(os.environ.get("ROADLOAD_LOAD_API_PROCESSES", "2"))
+"""``roadload api --processes``: one per core of these machines."""
 SECONDS = float(os.environ.get("ROADLOAD_LOAD_SECONDS", "30"))
 REQUEST_TIMEOUT_S = 10.0
 SITUATIONS = 15
@@ -88,9 +99,14 @@ class Window:
     by_path: dict[str, list[float]] = field(default_factory=dict)
     errors: Counter[str] = field(default_factory=Counter)
     sent: int = 0
+    server_ms: list[float] = field(default_factory=list)
+    """The service's own time of each answered request (``Server-Timing``), ms."""
+    late_ms: list[float] = field(default_factory=list)
+    """How late the generator itself sent each request, ms: its own stalls (the VM's), which
+    count as latency of the requests due in them."""
 
-    def quantile(self, q: float) -> float:
-        ordered = sorted(self.latencies_ms)
+    def quantile(self, q: float, of: list[float] | None = None) -> float:
+        ordered = sorted(self.latencies_ms if of is None else of)
         if not ordered:
             return math.nan
         return ordered[min(len(ordered) - 1, max(0, math.ceil(q * len(ordered)) - 1))]
@@ -109,7 +125,12 @@ class Window:
             f"{self.name:>5}: {self.sent} requests, p50 {self.quantile(0.5):.1f} ms, "
             f"p95 {self.quantile(0.95):.1f} ms, p99 {self.quantile(0.99):.1f} ms, "
             f"max {max(self.latencies_ms, default=math.nan):.1f} ms, "
-            f"errors {sum(self.errors.values())} {dict(self.errors)}"
+            f"errors {sum(self.errors.values())} {dict(self.errors)}\n"
+            f"       in the service (Server-Timing): p50 {self.quantile(0.5, self.server_ms):.1f}"
+            f" ms, p95 {self.quantile(0.95, self.server_ms):.1f} ms, p99 "
+            f"{self.quantile(0.99, self.server_ms):.1f} ms; the generator sent "
+            f"{sum(late > 20 for late in self.late_ms)} requests over 20 ms late, at worst "
+            f"{max(self.late_ms, default=0.0):.0f} ms"
         )
 
 
@@ -138,6 +159,9 @@ def service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Service]:
         ROADLOAD_ADMIN_PASSWORD=ADMIN_PASSWORD,
         ROADLOAD_LOGIN_RATE_PER_MINUTE="0",
         ROADLOAD_SUBMIT_RATE_PER_MINUTE="0",
+        # The busy campaign is sized for many windows on a fast machine and then cancelled:
+        # larger than the default cap on a campaign, which is not what this test is about.
+        ROADLOAD_MAX_CAMPAIGN_SAMPLES=str(10**13),
         NUMBA_CACHE_DIR=str(NUMBA_CACHE_DIR),
         PYTHONUNBUFFERED="1",
     )
@@ -155,7 +179,11 @@ def service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Service]:
     started: list[Process] = []
     try:
         api = Process(
-            [*roadload_exe(), "api", "--host", "127.0.0.1", "--port", str(port)],
+            [
+                *roadload_exe(),
+                *("api", "--host", "127.0.0.1", "--port", str(port)),
+                *("--processes", str(API_PROCESSES)),
+            ],
             env,
             root / "api.log",
         )
@@ -248,8 +276,10 @@ def _service_times(http: httpx.Client, paths: list[str], repeats: int = 5) -> di
     return times
 
 
-async def _get(host: str, port: int, request: bytes) -> int:
-    """Send one prepared request on a connection of its own; return the status code.
+async def _get(host: str, port: int, request: bytes) -> tuple[int, float | None]:
+    """Send one prepared request on a connection of its own.
+
+    Returns the status code, and the service's own time from ``Server-Timing`` (ms), if sent.
 
     Plain asyncio streams rather than an HTTP client library: the generator must cost far less
     than the server, and a client's connection pool queueing hundreds of pending requests
@@ -262,6 +292,11 @@ async def _get(host: str, port: int, request: bytes) -> int:
         writer.write(request)
         await writer.drain()
         status_line = await reader.readline()
+        server_ms = None
+        while (line := await reader.readline()) not in (b"\r\n", b""):
+            name, _, value = line.partition(b":")
+            if name.strip().lower() == b"server-timing":
+                server_ms = float(value.strip().removeprefix(b"app;dur=").decode())
         while await reader.read(1 << 16):
             pass
     finally:
@@ -269,7 +304,7 @@ async def _get(host: str, port: int, request: bytes) -> int:
     parts = status_line.split()
     if len(parts) < 2 or not parts[1].isdigit():
         raise ConnectionError(f"no HTTP status line: {status_line[:80]!r}")
-    return int(parts[1])
+    return int(parts[1]), server_ms
 
 
 async def _open_loop(service: Service, paths: list[str], name: str, rate: float) -> Window:
@@ -287,7 +322,9 @@ async def _open_loop(service: Service, paths: list[str], name: str, rate: float)
 
     async def one(path: str, due: float) -> None:
         try:
-            status = await asyncio.wait_for(_get(host, port, prepared[path]), REQUEST_TIMEOUT_S)
+            status, server_ms = await asyncio.wait_for(
+                _get(host, port, prepared[path]), REQUEST_TIMEOUT_S
+            )
         except (OSError, TimeoutError) as exc:
             window.errors[type(exc).__name__] += 1
             return
@@ -297,17 +334,28 @@ async def _open_loop(service: Service, paths: list[str], name: str, rate: float)
         else:
             window.latencies_ms.append(elapsed_ms)
             window.by_path.setdefault(path, []).append(elapsed_ms)
+            if server_ms is not None:
+                window.server_ms.append(server_ms)
 
     tasks = []
-    start = time.perf_counter() + 0.1
-    for i in range(total):
-        due = start + i / rate
-        delay = due - time.perf_counter()
-        if delay > 0:
-            await asyncio.sleep(delay)
-        tasks.append(asyncio.create_task(one(paths[i % len(paths)], due)))
-    window.sent = len(tasks)
-    await asyncio.gather(*tasks)
+    # This process holds every test module: a full collection of its objects takes ~100 ms
+    # here, which would stall the generator. What exists now is kept out of collections for
+    # the window; the window's own garbage is still collected as usual.
+    gc.collect()
+    gc.freeze()
+    try:
+        start = time.perf_counter() + 0.1
+        for i in range(total):
+            due = start + i / rate
+            delay = due - time.perf_counter()
+            if delay > 0:
+                await asyncio.sleep(delay)
+            window.late_ms.append((time.perf_counter() - due) * 1000.0)
+            tasks.append(asyncio.create_task(one(paths[i % len(paths)], due)))
+        window.sent = len(tasks)
+        await asyncio.gather(*tasks)
+    finally:
+        gc.unfreeze()
     return window
 
 
@@ -324,6 +372,10 @@ def _drain(http: httpx.Client, paths: list[str]) -> None:
         return time.perf_counter() - began < 0.5
 
     wait_for("the API to drain its queue", quick, 180, 1.0)
+
+
+def _cores() -> int:
+    return len(os.sched_getaffinity(0))
 
 
 def _samples(body: dict[str, Any]) -> float:
@@ -346,9 +398,17 @@ def test_reads_under_load_idle_and_busy(service: Service) -> None:
         assert _status(http, probe)["status"] == "succeeded", service.logs()
         paths = _reads(http, probe)
         alone = _service_times(http, paths)
-        capacity = 1000.0 * len(alone) / sum(alone.values())
+        per_process = 1000.0 * len(alone) / sum(alone.values())
+        capacity = per_process * min(API_PROCESSES, _cores())
         rate = float(FIXED_RATE) if FIXED_RATE else min(MAX_RATE, LOAD_FRACTION * capacity)
         rate = max(1.0, round(rate))
+        why = (
+            "set by ROADLOAD_LOAD_RATE"
+            if FIXED_RATE
+            else "the issue's example rate"
+            if rate >= MAX_RATE
+            else f"lowered to {LOAD_FRACTION:.0%} of the capacity on this machine"
+        )
 
         idle = run_coroutine(_open_loop(service, paths, "idle", rate))
         print(idle.line(), flush=True)
@@ -384,14 +444,16 @@ def test_reads_under_load_idle_and_busy(service: Service) -> None:
 
     ratio = busy.quantile(0.95) / idle.quantile(0.95)
     report = [
-        f"open-loop load: {rate:g} requests/s for {SECONDS:g} s, {len(paths)} read paths, "
-        f"embedded setup, worker concurrency 2; probe campaign {probe_s:.1f} s; busy "
+        f"open-loop load: {rate:g} requests/s ({why}) for {SECONDS:g} s, {len(paths)} read "
+        f"paths, embedded setup, {API_PROCESSES} API processes, worker concurrency 2; probe "
+        f"campaign {probe_s:.1f} s; busy "
         f"campaign N={n}, L={length_km:g} km, chunks of {chunk} ({after['status']} at "
         f"{after['progress']:.0%} when the window ended); submissions took "
         + ", ".join(f"{t:.1f} s" for t in submit_times_s),
         "alone: " + ", ".join(f"{p.removeprefix(API)} {ms:.1f} ms" for p, ms in alone.items()),
-        f"mean service time alone {sum(alone.values()) / len(alone):.1f} ms: the API's "
-        f"capacity for this mix is about {capacity:.0f} requests/s",
+        f"mean service time alone {sum(alone.values()) / len(alone):.1f} ms: one API "
+        f"process serves about {per_process:.0f} requests/s of this mix, "
+        f"{min(API_PROCESSES, _cores())} on their own cores about {capacity:.0f}",
         idle.line(),
         f"       slowest p95: {idle.slowest()}",
         busy.line(),
@@ -399,7 +461,10 @@ def test_reads_under_load_idle_and_busy(service: Service) -> None:
         f"p95 busy / idle: {ratio:.2f}",
     ]
     print("\n".join(report))
-    context = f"embedded, {rate:g}/s × {SECONDS:g} s (capacity alone {capacity:.0f}/s)"
+    context = (
+        f"embedded, {API_PROCESSES} API processes, {rate:g}/s × {SECONDS:g} s "
+        f"(capacity {capacity:.0f}/s)"
+    )
     for window in (idle, busy):
         for q in (50, 95, 99):
             record(
@@ -410,9 +475,25 @@ def test_reads_under_load_idle_and_busy(service: Service) -> None:
                 combine="max",
             )
         record(f"load errors {window.name}", sum(window.errors.values()), context=context)
+        # What of the tail is the service's own time, and how often the machine stalled the
+        # generator itself (the requests due in a stall are late before they are sent).
+        record(
+            f"load service p95 {window.name}",
+            round(window.quantile(0.95, window.server_ms), 1),
+            unit="ms",
+            context=context,
+            combine="max",
+        )
+        record(
+            f"load generator late > 20 ms {window.name}",
+            sum(late > 20 for late in window.late_ms),
+            context=context,
+        )
     record("load p95 busy / idle", round(ratio, 2), context=context, combine="max")
 
     assert idle.sent == busy.sent == int(rate * SECONDS)
     assert not idle.errors and not busy.errors, "\n".join(report) + "\n" + service.logs()
+    for window in (idle, busy):  # every answer said how long the service took
+        assert len(window.server_ms) == len(window.latencies_ms), window.name
     # The busy window must have been busy throughout: the campaign outlasted it.
     assert after["status"] == "running" and after["progress"] < 1, (after, report)
