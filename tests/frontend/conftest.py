@@ -226,10 +226,26 @@ def session(browser: Any, server: Server, request: pytest.FixtureRequest) -> Ite
 
 
 def screenshot(page: Any, name: str) -> Path:
-    """Save a full-page screenshot of a main view for review."""
+    """Save a screenshot of the whole of a main view for review.
+
+    Not Chromium's ``full_page`` capture: after one, the next click on the page was sometimes
+    lost (the button took the focus, the form never saw a submission). Measured on the
+    campaign form, a click right after a full-page capture failed 9 times in 38; with the
+    viewport made as tall as the page, captured, and put back, 0 in 30. The campaign test's
+    "no POST /campaigns after Start" of earlier CI runs was this.
+    """
     SCREENSHOTS.mkdir(parents=True, exist_ok=True)
     path = SCREENSHOTS / f"{name}.png"
-    page.screenshot(path=str(path), full_page=True)
+    viewport = page.viewport_size
+    height = int(page.evaluate("() => document.documentElement.scrollHeight"))
+    if viewport is None or height <= viewport["height"]:
+        page.screenshot(path=str(path))
+        return path
+    page.set_viewport_size({"width": viewport["width"], "height": height})
+    try:
+        page.screenshot(path=str(path))
+    finally:
+        page.set_viewport_size(viewport)
     return path
 
 

@@ -70,7 +70,7 @@ def _assert_labelled(page: Any) -> None:
     assert not unlabelled, unlabelled
 
 
-def _run_from_form(page: Any, name: str, region: str, server: Server) -> int:
+def _run_from_form(session: Session, page: Any, name: str, region: str, server: Server) -> int:
     """Fill the campaign form, start it, and follow the bar to the end; return the id."""
     page.goto("/#/campaigns/new")
     page.get_by_role("heading", name="New campaign").wait_for()
@@ -96,13 +96,42 @@ def _run_from_form(page: Any, name: str, region: str, server: Server) -> int:
         _assert_labelled(page)
         screenshot(page, "campaign-form")
 
+    # Counted in the page, in the capture phase: whether the click reached the form as a
+    # submission, and what the browser said meanwhile, tell a lost click from a stuck request.
+    page.evaluate(
+        """() => {
+          window.__submits = 0;
+          window.__fetches = [];
+          document.addEventListener("submit", () => window.__submits++, true);
+          const fetch0 = window.fetch;
+          window.fetch = (url, opts) => {
+            window.__fetches.push(`${(opts && opts.method) || "GET"} ${url}`);
+            return fetch0(url, opts);
+          };
+        }"""
+    )
+
     def failure(what: str, exc: Exception) -> AssertionError:
-        # What the form shows next to its fields and button, and what the server did: short,
-        # so that a CI report keeps all of it.
+        # What the form shows next to its fields and button, what the page did, and what the
+        # server did: short, so that a CI report keeps all of it.
         errors = page.locator("main .error").all_inner_texts()
+        state = page.evaluate(
+            """() => ({
+              submits: window.__submits,
+              fetches: (window.__fetches || []).slice(-5),
+              button: (() => {
+                const b = [...document.querySelectorAll("button")].find(
+                  (x) => x.textContent === "Start campaign");
+                return b ? {disabled: b.disabled, connected: b.isConnected} : null;
+              })(),
+              active: document.activeElement && document.activeElement.outerHTML.slice(0, 80),
+            })"""
+        )
+        console = [e for _, watch in session.contexts for e in watch.console_errors]
         return AssertionError(
             f"{what}: {type(exc).__name__}: {str(exc).splitlines()[0]}\n"
             f"errors shown: {[e for e in errors if e]}\nurl: {page.url}\n"
+            f"page: {state}\nconsole: {console[-5:]}\n"
             f"{server.brief_logs()}"
         )
 
@@ -211,7 +240,7 @@ def test_campaigns_for_a_and_b_from_the_form(session: Session, server: Server) -
     page = session.page()
     sign_in(page, "admin", ADMIN_PASSWORD)
     for name, region in (("A-morning", "A"), ("B-morning", "B")):
-        campaign_id = _run_from_form(page, name, region, server)
+        campaign_id = _run_from_form(session, page, name, region, server)
         seen, etas = _follow(page, server)
         # The bar moved: it showed at least one value strictly between start and end, it
         # never went back, and it ended full.
