@@ -18,9 +18,10 @@ rate ran and why.
 
 Open loop: request ``i`` is sent at ``t0 + i / rate`` whether or not earlier ones have been
 answered, and its latency is counted from that scheduled moment, so a stalled server shows as
-latency instead of silently lowering the offered rate (coordinated omission). Each request
-has a connection of its own, sent with plain asyncio streams (see `_get`). Between the
-windows the server is given time to drain what an overloaded window left queued.
+latency instead of silently lowering the offered rate (coordinated omission). Requests go
+over keep-alive connections, as the API's clients send them, and one that finds no free
+connection opens another rather than wait (see `Connections`). Between the windows the server
+is given time to drain what an overloaded window left queued.
 
 The tail has two parts, reported apart: the service's own time (its ``Server-Timing``
 header) and everything around it. These machines are microVMs whose vCPUs stall for 10 to
@@ -102,6 +103,8 @@ class Window:
     server_ms: list[float] = field(default_factory=list)
     """The service's own time of each answered request (``Server-Timing``), ms."""
     late_ms: list[float] = field(default_factory=list)
+    connections: int = 0
+    """Keep-alive connections the window opened (`Connections`)."""
     """How late the generator itself sent each request, ms: its own stalls (the VM's), which
     count as latency of the requests due in them."""
 
@@ -130,7 +133,7 @@ class Window:
             f" ms, p95 {self.quantile(0.95, self.server_ms):.1f} ms, p99 "
             f"{self.quantile(0.99, self.server_ms):.1f} ms; the generator sent "
             f"{sum(late > 20 for late in self.late_ms)} requests over 20 ms late, at worst "
-            f"{max(self.late_ms, default=0.0):.0f} ms"
+            f"{max(self.late_ms, default=0.0):.0f} ms; {self.connections} connections opened"
         )
 
 
@@ -276,35 +279,100 @@ def _service_times(http: httpx.Client, paths: list[str], repeats: int = 5) -> di
     return times
 
 
-async def _get(host: str, port: int, request: bytes) -> tuple[int, float | None]:
-    """Send one prepared request on a connection of its own.
+Connection = tuple[asyncio.StreamReader, asyncio.StreamWriter]
 
-    Returns the status code, and the service's own time from ``Server-Timing`` (ms), if sent.
 
-    Plain asyncio streams rather than an HTTP client library: the generator must cost far less
-    than the server, and a client's connection pool queueing hundreds of pending requests
-    (httpx's does so at a CPU cost that grows with the queue) would turn a slow server into a
-    slow client and measure the client. ``Connection: close`` makes the server end the
-    response, so reading to EOF takes the whole body.
+class Connections:
+    """Keep-alive connections to the API, one request at a time on each.
+
+    A request takes a free connection or, when none is free, opens another, so no request ever
+    waits in the client for a connection: an HTTP client library's pool would queue hundreds
+    of pending requests behind its limit (httpx's does so at a CPU cost that grows with the
+    queue), turning a slow server into a slow client. Kept alive because the API's clients
+    (other systems, the dashboard) keep theirs: a connection per request would add a TCP
+    handshake and an accept to every read, which is not what they see. Plain asyncio streams:
+    the generator must cost far less than the server.
     """
-    reader, writer = await asyncio.open_connection(host, port)
-    try:
+
+    def __init__(self, host: str, port: int) -> None:
+        self.host, self.port = host, port
+        self.free: list[Connection] = []
+        self.opened = 0
+
+    async def _open(self) -> Connection:
+        self.opened += 1
+        return await asyncio.open_connection(self.host, self.port)
+
+    async def get(self, request: bytes) -> tuple[int, float | None]:
+        """Send one prepared request; return its status and ``Server-Timing`` (ms), if sent."""
+        reused = bool(self.free)
+        connection = self.free.pop() if reused else await self._open()
+        try:
+            answer = await self._exchange(connection, request)
+        except OSError:
+            connection[1].close()
+            if not reused:
+                raise
+            # The server closes a connection idle for its keep-alive timeout (uvicorn: 5 s);
+            # a GET is safe to send again, once, on a new one.
+            connection = await self._open()
+            try:
+                answer = await self._exchange(connection, request)
+            except BaseException:
+                connection[1].close()
+                raise
+        except BaseException:  # a timeout cancels mid-response: the connection is unusable
+            connection[1].close()
+            raise
+        status, server_ms, keep = answer
+        if keep:
+            self.free.append(connection)
+        else:
+            connection[1].close()
+        return status, server_ms
+
+    @staticmethod
+    async def _exchange(connection: Connection, request: bytes) -> tuple[int, float | None, bool]:
+        try:
+            return await Connections._read_answer(connection, request)
+        except asyncio.IncompleteReadError as exc:
+            raise ConnectionError(f"connection closed mid-response: {exc}") from exc
+
+    @staticmethod
+    async def _read_answer(
+        connection: Connection, request: bytes
+    ) -> tuple[int, float | None, bool]:
+        reader, writer = connection
         writer.write(request)
         await writer.drain()
         status_line = await reader.readline()
-        server_ms = None
+        parts = status_line.split()
+        if len(parts) < 2 or not parts[1].isdigit():
+            raise ConnectionError(f"no HTTP status line: {status_line[:80]!r}")
+        headers: dict[bytes, bytes] = {}
         while (line := await reader.readline()) not in (b"\r\n", b""):
             name, _, value = line.partition(b":")
-            if name.strip().lower() == b"server-timing":
-                server_ms = float(value.strip().removeprefix(b"app;dur=").decode())
-        while await reader.read(1 << 16):
-            pass
-    finally:
-        writer.close()
-    parts = status_line.split()
-    if len(parts) < 2 or not parts[1].isdigit():
-        raise ConnectionError(f"no HTTP status line: {status_line[:80]!r}")
-    return int(parts[1]), server_ms
+            headers[name.strip().lower()] = value.strip()
+        if b"content-length" in headers:
+            await reader.readexactly(int(headers[b"content-length"]))
+        elif headers.get(b"transfer-encoding", b"").lower() == b"chunked":
+            while size := int((await reader.readline()).split(b";")[0], 16):
+                await reader.readexactly(size + 2)  # the chunk and its CRLF
+            while await reader.readline() not in (b"\r\n", b""):  # trailers
+                pass
+        else:  # delimited by the end of the connection
+            while await reader.read(1 << 16):
+                pass
+            headers[b"connection"] = b"close"
+        timing = headers.get(b"server-timing")
+        server_ms = float(timing.removeprefix(b"app;dur=").decode()) if timing else None
+        return int(parts[1]), server_ms, headers.get(b"connection", b"").lower() != b"close"
+
+    def close(self) -> None:
+        """Close the idle connections."""
+        for _, writer in self.free:
+            writer.close()
+        self.free.clear()
 
 
 async def _open_loop(service: Service, paths: list[str], name: str, rate: float) -> Window:
@@ -314,16 +382,16 @@ async def _open_loop(service: Service, paths: list[str], name: str, rate: float)
     host, port = str(url.host), int(url.port or 80)
     auth = "".join(f"{k}: {v}\r\n" for k, v in service.headers.items())
     prepared = {
-        path: (
-            f"GET {path} HTTP/1.1\r\nHost: {host}:{port}\r\n{auth}Connection: close\r\n\r\n"
-        ).encode()
+        path: (f"GET {path} HTTP/1.1\r\nHost: {host}:{port}\r\n{auth}\r\n").encode()
         for path in paths
     }
+
+    connections = Connections(host, port)
 
     async def one(path: str, due: float) -> None:
         try:
             status, server_ms = await asyncio.wait_for(
-                _get(host, port, prepared[path]), REQUEST_TIMEOUT_S
+                connections.get(prepared[path]), REQUEST_TIMEOUT_S
             )
         except (OSError, TimeoutError) as exc:
             window.errors[type(exc).__name__] += 1
@@ -356,6 +424,8 @@ async def _open_loop(service: Service, paths: list[str], name: str, rate: float)
         await asyncio.gather(*tasks)
     finally:
         gc.unfreeze()
+        connections.close()
+    window.connections = connections.opened
     return window
 
 
