@@ -76,7 +76,19 @@ services:
 
   api:
     <<: *roadload-image
-    command: ["roadload", "api", "--host", "0.0.0.0", "--port", "8000", "--forwarded-allow-ips", "*"]
+    # One API process per core of the container's machine: Python runs one thread of a process
+    # at a time. More containers (behind a proxy) scale further; all share the database.
+    command:
+      - roadload
+      - api
+      - --host
+      - 0.0.0.0
+      - --port
+      - "8000"
+      - --forwarded-allow-ips
+      - "*"
+      - --processes
+      - "${ROADLOAD_API_PROCESSES:-2}"
     environment:
       <<: *roadload-env
     ports:

@@ -143,6 +143,26 @@ def test_api_command_listens_on_all_interfaces(services: dict[str, dict[str, Any
     assert "--migrate" not in command  # the migrate service does that, once
 
 
+def _interpolated(word: str) -> str:
+    # Compose replaces ${NAME:-default} from the environment; here, with the default.
+    return re.sub(r"\$\{[A-Z0-9_]+:-([^}]*)\}", r"\1", word)
+
+
+def test_every_roadload_command_parses(services: dict[str, dict[str, Any]]) -> None:
+    # The commands are run by roadload's own parser, so a misspelt flag or a bad value (which
+    # the container would only show by exiting) fails here; values as Compose fills them in.
+    from roadload_cli.main import build_parser
+
+    parser = build_parser()
+    for name in ROADLOAD_SERVICES:
+        command = [_interpolated(str(word)) for word in services[name]["command"]]
+        assert command[0] == "roadload", name
+        args = parser.parse_args(command[1:])
+        assert callable(args.func), name
+    api = parser.parse_args([_interpolated(str(w)) for w in services["api"]["command"][1:]])
+    assert api.processes >= 2 and api.port == 8000
+
+
 def test_every_roadload_service_has_its_urls(services: dict[str, dict[str, Any]]) -> None:
     for name in ROADLOAD_SERVICES:
         env = _env(services[name])
