@@ -64,8 +64,8 @@ def _reader(text: str) -> tuple[list[str], list[list[str]]]:
     rows = [row for row in csv.reader(io.StringIO(text)) if any(cell.strip() for cell in row)]
     if not rows:
         raise CsvFormatError("empty CSV")
-    _check_nul(rows, [cell.strip() for cell in rows[0]])
     header = [cell.strip() for cell in rows[0]]
+    _check_nul(rows, header)
     return header, rows[1:]
 
 
