@@ -24,7 +24,7 @@ import fatpack
 import numpy as np
 import pytest
 import rainflow
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from roadload._rainflow import (
@@ -182,6 +182,7 @@ def test_turning_points_by_hand(signal: list[float], expected: list[float]) -> N
 
 @PROPERTY
 @given(signals)
+@example(np.array([1.0, 0.0, 2.2250738585072014e-308, -3.17195085e-119]))
 def test_turning_points_match_rainflow_reversals(x: np.ndarray) -> None:
     got = turning_points(x)
     if len(x) == 2:
@@ -190,10 +191,16 @@ def test_turning_points_match_rainflow_reversals(x: np.ndarray) -> None:
         np.testing.assert_array_equal(got, [v for _, v in rainflow.reversals(x)])
     else:
         np.testing.assert_array_equal(got, x)
-    # Alternating: every interior point is a strict peak or valley (unless slopes are so tiny
-    # that their product underflows, see test_turning_points_underflow_as_reference).
+    # Alternating: every interior point is a strict peak or valley, unless two slopes of the
+    # input are so tiny that their product underflows: then the reference sees no reversal at
+    # that sample (see test_turning_points_underflow_as_reference) and the kept neighbours may
+    # continue in one direction. The underflow is a property of the input's slopes, not of the
+    # kept points' (x = [1, 0, 2.2e-308, -3.2e-119] keeps [1, 0, -3.2e-119]).
+    dx = np.diff(x)
+    dx = dx[dx != 0]
+    underflow = bool((dx[:-1] * dx[1:] == 0).any()) if dx.size >= 2 else False
     d = np.diff(got)
-    if got.size >= 3 and (np.abs(d) > 1e-150).all():
+    if got.size >= 3 and not underflow:
         assert (d[:-1] * d[1:] < 0).all()
 
 
