@@ -85,7 +85,14 @@ def close(a: float, b: float) -> bool:
 # Strategies
 # ------------------------------------------------------------------------------------------------
 
-sane_floats = st.floats(min_value=-1e3, max_value=1e3, allow_nan=False, allow_infinity=False)
+# No magnitudes below 1e-100 but zero: the product of two slopes of such samples can underflow
+# to 0, where both implementations see no reversal and the sequence they keep is not alternating
+# (and fatpack, fed such a sequence with ties, counts differently). That edge has its own tests
+# (test_turning_points_underflow_as_reference and the explicit example below); left to chance,
+# hypothesis found it once in a few CI runs.
+sane_floats = st.floats(
+    min_value=-1e3, max_value=1e3, allow_nan=False, allow_infinity=False
+).filter(lambda v: v == 0.0 or abs(v) >= 1e-100)
 # Few distinct levels: many plateaus (equal neighbours) and tied ranges.
 tie_ints = st.integers(min_value=-3, max_value=3).map(float)
 milli = st.integers(min_value=-2000, max_value=2000).map(lambda k: k / 1000.0)
@@ -257,10 +264,13 @@ def test_short_signals() -> None:
 
 
 def test_two_samples_are_a_half_cycle() -> None:
-    # Documented deviation from the rainflow package (which yields no cycle for two samples):
-    # the history 1 → 3 is one half cycle of range 2 (ASTM E1049-85), as it is inside any signal.
-    assert list(rainflow.extract_cycles([1.0, 3.0])) == []
+    # The history 1 → 3 is one half cycle of range 2 (ASTM E1049-85), as it is inside any signal.
+    # The rainflow package yielded no cycle for two samples before 3.3 and yields this half cycle
+    # from 3.3 on; whichever it yields, a cycle it does count is ours too.
     assert_cycles_equal(rainflow_cycles([1.0, 3.0]), [(2.0, 2.0, 0.5)])
+    reference = [(r, m, c) for r, m, c, _, _ in rainflow.extract_cycles([1.0, 3.0])]
+    if reference:
+        assert_cycles_equal(rainflow_cycles([1.0, 3.0]), reference)
     assert pseudo_damage([1.0, 3.0], 3.0) == 0.5 * 8.0
     # Consistent with three samples, where the reference does count it.
     assert pseudo_damage([1.0, 2.0, 3.0], 3.0) == ref_damage(np.array([1.0, 2.0, 3.0]), 3.0)
