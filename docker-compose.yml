@@ -78,6 +78,10 @@ services:
     <<: *roadload-image
     # One API process per core of the container's machine: Python runs one thread of a process
     # at a time. More containers (behind a proxy) scale further; all share the database.
+    # No proxy stands in front of this API (port 8000 is published directly), so it trusts
+    # no X-Forwarded-For: the sign-in limit counts each client by its own address. Behind a
+    # reverse proxy, name it, e.g. `- --forwarded-allow-ips` `- "172.18.0.10"` (its address
+    # or network on the compose network); never "*", which lets any client pick its address.
     command:
       - roadload
       - api
@@ -85,8 +89,6 @@ services:
       - 0.0.0.0
       - --port
       - "8000"
-      - --forwarded-allow-ips
-      - "*"
       - --processes
       - "${ROADLOAD_API_PROCESSES:-2}"
     environment:

@@ -13,6 +13,7 @@ docker-compose.yml).
 from __future__ import annotations
 
 import argparse
+import functools
 import getpass
 import importlib.util
 import logging
@@ -25,9 +26,9 @@ import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from types import FrameType
-from typing import TYPE_CHECKING, Any, NoReturn
+from typing import TYPE_CHECKING, Any, NoReturn, TypeVar, cast
 
-from roadload_cli.main import CliError, _non_negative_int, _Parser, _positive_int
+from roadload_cli.parsing import CliError, Parser, non_negative_int, positive_int
 
 if TYPE_CHECKING:  # for annotations only; imported for real inside the commands
     from roadload_service.seed import SeedReport
@@ -41,10 +42,35 @@ stays responsive while a campaign occupies every core."""
 
 SERVE_DB_NAME = "roadload.db"
 SERVE_BROKER_NAME = "broker.sqlite"
-NUMBA_CACHE_DIRNAME = "numba-cache"  # the same name as roadload_service.ops (not imported here)
+NUMBA_CACHE_DIRNAME = "numba-cache"  # the same name as roadload_service.backup (not imported here)
+METRICS_DIRNAME = "metrics"  # the same name as roadload_service.backup (not imported here)
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 log = logging.getLogger("roadload.serve")
+
+_Command = TypeVar("_Command", bound=Callable[..., Any])
+
+PRIVATE_UMASK = 0o077
+"""The umask of every service command (roadload_service.filemodes.UMASK, not imported here)."""
+
+
+def _private_files(command: _Command) -> _Command:
+    """Run ``command`` with the umask `PRIVATE_UMASK`: files 0600, directories 0700.
+
+    The database holds password and key hashes and the data directory holds uploads and
+    results; set before anything is created, the umask covers every file the command, its
+    libraries and its child processes (the worker, uvicorn's processes) write.
+    """
+
+    @functools.wraps(command)
+    def run(args: argparse.Namespace) -> Any:
+        previous = os.umask(PRIVATE_UMASK)
+        try:
+            return command(args)
+        finally:
+            os.umask(previous)  # for callers in the same process (tests)
+
+    return cast(_Command, run)
 
 
 # -- shared helpers ---------------------------------------------------------------------------
@@ -148,6 +174,7 @@ def default_workers() -> int:
 
 
 # -- db ---------------------------------------------------------------------------------------
+@_private_files
 def _cmd_db_upgrade(args: argparse.Namespace) -> int:
     from roadload_service.migrations import current_revision, upgrade
 
@@ -170,6 +197,7 @@ def _cmd_db_upgrade(args: argparse.Namespace) -> int:
     return 0
 
 
+@_private_files
 def _cmd_db_downgrade(args: argparse.Namespace) -> int:
     from roadload_service.migrations import current_revision, downgrade
 
@@ -187,6 +215,7 @@ def _cmd_db_downgrade(args: argparse.Namespace) -> int:
     return 0
 
 
+@_private_files
 def _cmd_db_seed(args: argparse.Namespace) -> int:
     settings = _settings()
     try:
@@ -198,20 +227,25 @@ def _cmd_db_seed(args: argparse.Namespace) -> int:
     return 0
 
 
+@_private_files
 def _cmd_db_sweep(args: argparse.Namespace) -> int:
     settings = _settings()
     try:
         _require_migrated(settings)
         from roadload_service.db import create_db_engine, session_factory
-        from roadload_service.sweeper import sweep_orphans
+        from roadload_service.sweeper import purge_expired_rows, sweep_orphans
 
         engine = create_db_engine(settings)
         try:
-            report = sweep_orphans(session_factory(engine), settings, min_age_s=args.min_age_s)
+            factory = session_factory(engine)
+            # The rows first, so they can be reported (sweep_orphans purges them too).
+            purged = purge_expired_rows(factory)
+            report = sweep_orphans(factory, settings, min_age_s=args.min_age_s)
         finally:
             engine.dispose()
     except _database_errors() as exc:
         raise CliError(f"sweep failed: {_one_line(exc)}") from None
+    print("purged: " + ", ".join(f"{n} {what}" for what, n in purged.items()))
     print("removed: " + ", ".join(f"{n} {what}" for what, n in report.items()))
     return 0
 
@@ -233,6 +267,7 @@ def _read_password(from_stdin: bool) -> tuple[str, bool]:
     return password, False
 
 
+@_private_files
 def _cmd_admin_create_user(args: argparse.Namespace) -> int:
     from roadload_service.db import create_db_engine, session_factory
     from roadload_service.ops import create_user
@@ -256,8 +291,9 @@ def _cmd_admin_create_user(args: argparse.Namespace) -> int:
 
 
 # -- backup / restore -------------------------------------------------------------------------
+@_private_files
 def _cmd_backup(args: argparse.Namespace) -> int:
-    from roadload_service.ops import backup
+    from roadload_service.backup import backup
 
     settings = _settings()
     out = Path(args.out)
@@ -274,8 +310,9 @@ def _cmd_backup(args: argparse.Namespace) -> int:
     return 0
 
 
+@_private_files
 def _cmd_restore(args: argparse.Namespace) -> int:
-    from roadload_service.ops import restore
+    from roadload_service.restore import restore
 
     settings = _settings()
     try:
@@ -296,6 +333,7 @@ def _exit_cleanly(signum: int, frame: FrameType | None) -> None:
     sys.exit(0)
 
 
+@_private_files
 def _cmd_api(args: argparse.Namespace) -> int:
     import uvicorn
 
@@ -323,11 +361,30 @@ def _cmd_api(args: argparse.Namespace) -> int:
         port=args.port,
         workers=args.processes,
         log_level=args.log_level,
-        # Behind a reverse proxy, the client address and scheme come from its headers.
-        proxy_headers=True,
-        forwarded_allow_ips=args.forwarded_allow_ips,
+        **proxy_options(args.forwarded_allow_ips),
     )
     return 0
+
+
+def proxy_options(trusted: Sequence[str]) -> dict[str, Any]:
+    """Return uvicorn's options trusting the ``X-Forwarded-*`` headers of ``trusted`` only.
+
+    Parameters
+    ----------
+    trusted : sequence of str
+        Addresses or networks of the reverse proxies in front of the API (``--forwarded-allow-
+        ips``); empty: none.
+
+    Returns
+    -------
+    dict
+        ``proxy_headers`` and ``forwarded_allow_ips`` for `uvicorn.Config` / `uvicorn.run`.
+        With no proxy named, uvicorn's proxy-header middleware is not installed at all: left to
+        its defaults, uvicorn trusts 127.0.0.1 and whatever ``FORWARDED_ALLOW_IPS`` says, so any
+        local client (or, through that variable, anyone) could pick the address the sign-in
+        limit counts against by sending ``X-Forwarded-For``.
+    """
+    return {"proxy_headers": bool(trusted), "forwarded_allow_ips": list(trusted)}
 
 
 # -- worker -----------------------------------------------------------------------------------
@@ -418,6 +475,7 @@ def exec_worker(argv: Sequence[str]) -> None:
     os.execv(sys.executable, [sys.executable, "-m", "celery", *celery_args])
 
 
+@_private_files
 def _cmd_worker(args: argparse.Namespace) -> NoReturn:
     _check_module(WORKER_APP, "the worker")
     settings = _settings()
@@ -579,6 +637,8 @@ def _serve_environment(data_dir: Path) -> dict[str, str]:
         "ROADLOAD_DATABASE_URL": f"sqlite:///{data_dir / SERVE_DB_NAME}",
         # A separate file: queue polling never waits for the app database's write lock.
         "ROADLOAD_BROKER_URL": f"sqla+sqlite:///{data_dir / SERVE_BROKER_NAME}",
+        # The worker writes its metrics here and the API serves them on its /metrics too.
+        "ROADLOAD_METRICS_DIR": str(data_dir / METRICS_DIRNAME),
     }
 
 
@@ -596,13 +656,17 @@ class _Stop(Exception):
     """SIGTERM arrived: stop like Ctrl-C."""
 
 
+@_private_files
 def _cmd_serve(args: argparse.Namespace) -> int:
     _check_module(API_FACTORY.partition(":")[0], "the API")
     _check_module(WORKER_APP, "the worker")
     _setup_serve_logging()
     data_dir = Path(args.data_dir).expanduser().resolve()
+    from roadload_service.filemodes import private_dir, tighten
+
     try:
-        data_dir.mkdir(parents=True, exist_ok=True)
+        # 0700, and the databases 0600: also what an older version left readable.
+        tighten(private_dir(data_dir), (SERVE_DB_NAME, SERVE_BROKER_NAME))
     except OSError as exc:
         raise CliError(f"--data-dir {data_dir}: {exc.strerror}") from None
     from roadload_service.ops import data_dir_lock
@@ -651,7 +715,13 @@ def _serve_locked(args: argparse.Namespace, data_dir: Path) -> int:
     worker_env["ROADLOAD_EMBEDDED_NICE"] = "0"
     supervisor = WorkerSupervisor(worker_argv, worker_env)
     server = uvicorn.Server(
-        uvicorn.Config(app, host=args.host, port=args.port, log_level=args.loglevel)
+        uvicorn.Config(
+            app,
+            host=args.host,
+            port=args.port,
+            log_level=args.loglevel,
+            **proxy_options(args.forwarded_allow_ips),
+        )
     )
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
@@ -695,8 +765,36 @@ def _serve_locked(args: argparse.Namespace, data_dir: Path) -> int:
 
 
 # -- parser -----------------------------------------------------------------------------------
+def _proxies(text: str) -> list[str]:
+    """Parse ``--forwarded-allow-ips``: comma-separated IP addresses or networks; "" is none."""
+    import ipaddress
+
+    names = [item.strip() for item in text.split(",") if item.strip()]
+    for name in names:
+        if name == "*":
+            raise argparse.ArgumentTypeError(
+                "'*' would trust every client's X-Forwarded-For (any client could choose the "
+                "address its sign-in attempts count against): name the proxies' addresses or "
+                "networks, e.g. 10.0.0.5 or 172.16.0.0/12"
+            )
+        try:
+            ipaddress.ip_network(name, strict=False)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"not an IP address or network: {name!r} (proxies are named by address, "
+                "e.g. 10.0.0.5 or 172.16.0.0/12)"
+            ) from None
+    return names
+
+
+_PROXIES_HELP = (
+    "reverse proxies (comma-separated IP addresses or networks) whose X-Forwarded-For and "
+    "X-Forwarded-Proto are trusted; default none: the client address is the connection's peer"
+)
+
+
 def _port(text: str) -> int:
-    value = _non_negative_int(text)
+    value = non_negative_int(text)
     if value > 65535:
         raise argparse.ArgumentTypeError(f"not a port number: {text!r}")
     return value
@@ -708,7 +806,7 @@ _LOG_LEVELS = ("critical", "error", "warning", "info", "debug")
 def register(sub: argparse._SubParsersAction[Any]) -> None:
     """Add the service commands to the ``roadload`` parser's subcommands ``sub``."""
     db = sub.add_parser("db", help="migrate the service database (ROADLOAD_DATABASE_URL)")
-    dsub = db.add_subparsers(dest="action", required=True, parser_class=_Parser)
+    dsub = db.add_subparsers(dest="action", required=True, parser_class=Parser)
     up = dsub.add_parser("upgrade", help="migrate up (to the latest revision by default)")
     up.add_argument("--revision", default="head", help="target revision [head]")
     up.add_argument(
@@ -729,7 +827,7 @@ def register(sub: argparse._SubParsersAction[Any]) -> None:
     sw.set_defaults(func=_cmd_db_sweep)
 
     admin = sub.add_parser("admin", help="manage users")
-    asub = admin.add_subparsers(dest="action", required=True, parser_class=_Parser)
+    asub = admin.add_subparsers(dest="action", required=True, parser_class=Parser)
     cu = asub.add_parser("create-user", help="create a user (prints a generated password once)")
     cu.add_argument("username")
     cu.add_argument("--role", required=True, choices=("viewer", "engineer", "admin"))
@@ -760,30 +858,28 @@ def register(sub: argparse._SubParsersAction[Any]) -> None:
     )
     api.add_argument(
         "--processes",
-        type=_positive_int,
+        type=positive_int,
         default=1,
         metavar="N",
         help="API processes sharing the port (more use more cores) [1]",
     )
     api.add_argument("--log-level", choices=_LOG_LEVELS, default="info", help="[info]")
     api.add_argument(
-        "--forwarded-allow-ips",
-        default="127.0.0.1",
-        help="proxies whose X-Forwarded-* headers are trusted [127.0.0.1]",
+        "--forwarded-allow-ips", type=_proxies, default=[], metavar="IPS", help=_PROXIES_HELP
     )
     api.set_defaults(func=_cmd_api)
 
     wk = sub.add_parser("worker", help="run a Celery worker (prefork pool)")
     wk.add_argument(
         "--concurrency",
-        type=_positive_int,
+        type=positive_int,
         default=default_workers(),
         metavar="N",
         help="pool processes [cores]",
     )
     wk.add_argument("--loglevel", choices=_LOG_LEVELS, default="info", help="[info]")
     wk.add_argument(
-        "--nice", type=_non_negative_int, default=0, help="lower the CPU priority by this [0]"
+        "--nice", type=non_negative_int, default=0, help="lower the CPU priority by this [0]"
     )
     wk.set_defaults(func=_cmd_worker)
 
@@ -793,10 +889,13 @@ def register(sub: argparse._SubParsersAction[Any]) -> None:
     sv.add_argument("--host", default="127.0.0.1", help="address to listen on [127.0.0.1]")
     sv.add_argument("--port", type=_port, default=8000, help="[8000]")
     sv.add_argument(
-        "--workers", type=_positive_int, default=None, help="worker pool processes [cores]"
+        "--workers", type=positive_int, default=None, help="worker pool processes [cores]"
     )
     sv.add_argument(
         "--data-dir", default="./roadload-data", help="databases and files [./roadload-data]"
     )
     sv.add_argument("--loglevel", choices=_LOG_LEVELS, default="info", help="[info]")
+    sv.add_argument(
+        "--forwarded-allow-ips", type=_proxies, default=[], metavar="IPS", help=_PROXIES_HELP
+    )
     sv.set_defaults(func=_cmd_serve)

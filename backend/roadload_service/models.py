@@ -6,7 +6,7 @@ package (``roadload_service.datasets.models`` and so on).
 
 from roadload_service.api.models import IdempotencyKey, RateBucket
 from roadload_service.audit.models import AuditEntry
-from roadload_service.auth.models import ApiKey, KeyScope, RevokedToken, Role, User
+from roadload_service.auth.models import ApiKey, EventStream, KeyScope, RevokedToken, Role, User
 from roadload_service.campaigns.models import (
     Campaign,
     CampaignChunk,
@@ -41,6 +41,7 @@ __all__ = [
     "DatasetImmutableError",
     "DatasetVersion",
     "Estimation",
+    "EventStream",
     "IdempotencyKey",
     "Job",
     "JobKind",

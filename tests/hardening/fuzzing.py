@@ -64,13 +64,14 @@ class FuzzApp:
         """Make the fuzzing admin an active admin again.
 
         The fuzzer may disable or demote any user, ours included (``PATCH /users/{id}`` with id
-        1, 2 …); every case starts as an active admin so it reaches the views.
+        1, 2 …), which also ends their tokens (the session epoch moves on); every case starts
+        as an active admin whose token (signed at epoch 0) is valid, so it reaches the views.
         """
         with self.app.state.sessionmaker() as session:
             session.execute(
                 update(User)
                 .where(User.id == self.admin_id)
-                .values(disabled=False, role=Role.ADMIN.value)
+                .values(disabled=False, role=Role.ADMIN.value, session_epoch=0)
             )
             session.commit()
 

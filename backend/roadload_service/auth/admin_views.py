@@ -1,4 +1,8 @@
-"""User administration (admins) and API keys (everyone their own, admins anyone's)."""
+"""User administration (admins) and API keys (everyone their own, admins anyone's).
+
+Keys are managed by signed-in users only (session cookie or bearer token), never with an API
+key: issuing and revoking need write rights, listing and reading any role.
+"""
 
 from __future__ import annotations
 
@@ -6,10 +10,16 @@ from typing import Annotated
 
 from fastapi import APIRouter, Query, Request, Response
 
-from roadload_service.api.deps import Admin, PageDep, Principal, Reader, SessionDep, paginated
+from roadload_service.api.deps import PageDep, SessionDep, paginated
 from roadload_service.api.errors import ProblemError
-from roadload_service.api.idempotency import IdempotencyDep
 from roadload_service.auth import service
+from roadload_service.auth.deps import (
+    Admin,
+    IdempotencyDep,
+    Principal,
+    SignedInReader,
+    SignedInWriter,
+)
 from roadload_service.auth.models import KeyScope
 from roadload_service.auth.schemas import (
     ApiKeyCreate,
@@ -70,6 +80,11 @@ def get_user(user_id: int, principal: Admin, session: SessionDep) -> UserOut:
     "/users/{user_id}",
     response_model=UserOut,
     summary="Change a user's role, disable or enable them, or set a password (admin).",
+    description=(
+        "A role change, disabling or a new password also ends all of the user's sessions and "
+        "bearer tokens (they get 401 and sign in again); their API keys are refused while the "
+        "user is disabled and are capped by the user's role on every request."
+    ),
 )
 def update_user(user_id: int, body: UserPatch, principal: Admin, session: SessionDep) -> UserOut:
     """Apply the given changes; an admin cannot demote or disable themselves (403)."""
@@ -97,9 +112,10 @@ def _key_visible(principal: Principal, owner_id: int) -> bool:
     "/api-keys",
     response_model=ApiKeyList,
     summary="List API keys: your own; admins see everyone's (or one owner's).",
+    description="Signed-in users only (session or bearer token); an API key gets 403.",
 )
 def list_api_keys(
-    principal: Reader,
+    principal: SignedInReader,
     session: SessionDep,
     page: PageDep,
     owner_id: Annotated[int | None, Query(description="Admins: only this owner's keys.")] = None,
@@ -121,13 +137,15 @@ def list_api_keys(
     response_model=ApiKeyCreated,
     summary="Issue an API key; the plaintext `key` is returned only in this response.",
     description=(
+        "Signed-in users with write rights only (session or bearer token, engineers and "
+        "admins); an API key of any scope gets 403, so a key can never mint or outlive keys. "
         "The scope is capped by the owner's role (only admins hold admin keys) and by the "
-        "rights of the request (a read key cannot mint a write key). `Idempotency-Key` is "
-        "not supported here: a replay would have to store the secret."
+        "rights of the request. `Idempotency-Key` is not supported here: a replay would have "
+        "to store the secret."
     ),
 )
 def create_api_key(
-    body: ApiKeyCreate, principal: Reader, session: SessionDep, request: Request
+    body: ApiKeyCreate, principal: SignedInWriter, session: SessionDep, request: Request
 ) -> Response:
     """Issue a key for yourself, or (admins) for ``owner_id``."""
     owner = principal.user
@@ -165,7 +183,7 @@ def create_api_key(
 
 
 @router.get("/api-keys/{key_id}", response_model=ApiKeyOut, summary="One API key (no secret).")
-def get_api_key(key_id: int, principal: Reader, session: SessionDep) -> ApiKeyOut:
+def get_api_key(key_id: int, principal: SignedInReader, session: SessionDep) -> ApiKeyOut:
     """Return key ``key_id`` if it is yours (admins: anyone's); 404 otherwise."""
     try:
         key = service.get_api_key(session, key_id)
@@ -181,8 +199,9 @@ def get_api_key(key_id: int, principal: Reader, session: SessionDep) -> ApiKeyOu
     "/api-keys/{key_id}",
     response_model=ApiKeyOut,
     summary="Revoke an API key (yours; admins: anyone's). Requests with it then get 401.",
+    description="Signed-in users with write rights only; an API key gets 403.",
 )
-def revoke_api_key(key_id: int, principal: Reader, session: SessionDep) -> ApiKeyOut:
+def revoke_api_key(key_id: int, principal: SignedInWriter, session: SessionDep) -> ApiKeyOut:
     """Revoke key ``key_id``; revoking twice is harmless."""
     try:
         key = service.get_api_key(session, key_id)

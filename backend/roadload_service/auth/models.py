@@ -5,7 +5,7 @@ from __future__ import annotations
 from datetime import datetime
 from enum import StrEnum
 
-from sqlalchemy import Boolean, CheckConstraint, ForeignKey, Index, String
+from sqlalchemy import Boolean, CheckConstraint, ForeignKey, Index, Integer, String
 from sqlalchemy.orm import Mapped, mapped_column
 
 from roadload_service.db import Base, one_of, utcnow
@@ -39,6 +39,10 @@ class User(Base):
     role: Mapped[str] = mapped_column(String(16), default=Role.VIEWER.value)
     disabled: Mapped[bool] = mapped_column(Boolean, default=False)
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
+    # Copied into every session and bearer token signed for the user (claim ``epoch``); a
+    # token whose epoch differs is refused. A password reset, a disable or a role change adds
+    # one, which ends all the user's sessions and tokens at once (one row, no list of tokens).
+    session_epoch: Mapped[int] = mapped_column(Integer, default=0, server_default="0")
 
 
 class ApiKey(Base):
@@ -81,3 +85,21 @@ class RevokedToken(Base):
     user_id: Mapped[int] = mapped_column(ForeignKey("users.id", ondelete="CASCADE"))
     expires_at: Mapped[datetime]
     revoked_at: Mapped[datetime] = mapped_column(default=utcnow)
+
+
+class EventStream(Base):
+    """An open Server-Sent Events stream, counted against its user's cap.
+
+    A lease: the API process serving the stream renews ``expires_at`` at each re-check of the
+    caller's credentials and deletes the row when the stream ends. A process that dies leaves
+    its rows behind, and they stop counting once they expire (`roadload_service.auth.streams`),
+    so a crash never locks a user out of their streams for longer than one lease.
+    """
+
+    __tablename__ = "event_streams"
+    __table_args__ = (Index(None, "user_id"),)
+
+    id: Mapped[str] = mapped_column(String(32), primary_key=True)
+    user_id: Mapped[int] = mapped_column(ForeignKey("users.id", ondelete="CASCADE"))
+    opened_at: Mapped[datetime] = mapped_column(default=utcnow)
+    expires_at: Mapped[datetime]

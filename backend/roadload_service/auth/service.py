@@ -10,13 +10,14 @@ from dataclasses import dataclass
 from datetime import UTC, datetime
 from functools import cache
 
-from sqlalchemy import delete, func, select
+from sqlalchemy import func, select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from roadload_service.audit.service import record
 from roadload_service.auth.models import ApiKey, KeyScope, RevokedToken, Role, User
 from roadload_service.auth.tokens import TokenClaims
+from roadload_service.db import delete_older_than
 from roadload_service.security import (
     generate_api_key,
     hash_password,
@@ -109,6 +110,13 @@ def update_user(
 ) -> User:
     """Change a user's role, disabled flag or password, and commit.
 
+    Any of these changes (a role that differs, disabling, a password set) also ends every
+    session and bearer token of the user: their session epoch moves on, so tokens signed
+    before are refused (`roadload_service.api.deps`). An admin setting their own password
+    signs themselves out too. API keys are not tokens: a disabled user's keys are refused for
+    the disable itself, and a key's rights are capped by its owner's current role on every
+    request.
+
     Raises
     ------
     NotFoundError
@@ -130,6 +138,10 @@ def update_user(
     if password is not None:
         user.password_hash = hash_password(password)
         changes["password"] = "changed"
+    # Enabling a user ends nothing (their old tokens ended when they were disabled).
+    if "role" in changes or "password" in changes or ("disabled" in changes and disabled):
+        user.session_epoch += 1
+        changes["sessions_ended"] = True
     if changes:
         record(session, actor_id, "user.update", "user", user.id, changes=changes)
     session.commit()
@@ -248,14 +260,47 @@ def revoke_token(session: Session, claims: TokenClaims) -> bool:
     token_id = claims.revocation_id
     if token_id is None:
         return False
+    _add_revocation(session, claims, token_id)
+    session.commit()
+    return True
+
+
+def sign_out(session: Session, user_id: int, claims: TokenClaims | None, *, via: str) -> bool:
+    """Revoke the signing-out request's token, if it has one, audit the sign-out, and commit.
+
+    Parameters
+    ----------
+    session : Session
+        With no transaction of the caller's open: this one is committed.
+    user_id : int
+        Who signs out.
+    claims : TokenClaims or None
+        The checked claims of the session or bearer token used; None for an API key (keys are
+        revoked by ``DELETE /api-keys/{id}``, not by signing out).
+    via : str
+        How the request authenticated (``"cookie"``, ``"token"``, ``"api_key"``).
+
+    Returns
+    -------
+    bool
+        Whether a token was revoked (see `revoke_token`).
+    """
+    revoked = False
+    if claims is not None and claims.revocation_id is not None:
+        _add_revocation(session, claims, claims.revocation_id)
+        revoked = True
+    record(session, user_id, "user.logout", "user", user_id, via=via, token_revoked=revoked)
+    session.commit()
+    return revoked
+
+
+def _add_revocation(session: Session, claims: TokenClaims, token_id: str) -> None:
     row = RevokedToken(token_id=token_id, user_id=claims.user_id, expires_at=claims.expires_at)
     try:
         with session.begin_nested():
             session.add(row)
     except IntegrityError:
         pass  # already revoked; the savepoint undid only this insert
-    session.commit()
-    return True
 
 
 def token_revoked(session: Session, claims: TokenClaims) -> bool:
@@ -274,9 +319,4 @@ def purge_expired_revocations(session: Session, now: datetime | None = None) -> 
     caller commits (the sweeper runs this in its own short transaction).
     """
     cutoff = now if now is not None else datetime.now(UTC)
-    result = session.execute(
-        delete(RevokedToken)
-        .where(RevokedToken.expires_at < cutoff)
-        .execution_options(synchronize_session=False)
-    )
-    return int(getattr(result, "rowcount", 0) or 0)
+    return delete_older_than(session, RevokedToken.expires_at, cutoff)

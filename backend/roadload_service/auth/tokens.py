@@ -2,6 +2,9 @@
 
 A token names its user by id (``sub``), expires (``exp``) and has a random id of its own
 (``jti``), by which signing out revokes it before it expires (`TokenClaims.revocation_id`).
+It also carries its user's session epoch (``epoch``, ``users.session_epoch`` when it was
+signed): a password reset, a disable or a role change moves the user's epoch on, and every
+token signed before is refused from then on.
 Browser-session tokens also carry the CSRF token (``csrf``) the page must echo in
 ``X-CSRF-Token``: the cookie is sent by the browser automatically, the header only by our own
 scripts, so a forged cross-site request cannot produce it.
@@ -53,6 +56,9 @@ class TokenClaims:
         The ``exp`` claim, aware UTC.
     token_id : str or None
         The ``jti`` claim; None for tokens signed before tokens carried one.
+    epoch : int
+        The ``epoch`` claim: the user's session epoch when the token was signed; 0 for tokens
+        signed before tokens carried one (the epoch every user started with).
     """
 
     user_id: int
@@ -60,6 +66,7 @@ class TokenClaims:
     csrf: str | None
     expires_at: datetime
     token_id: str | None = None
+    epoch: int = 0
 
     @property
     def revocation_id(self) -> str | None:
@@ -126,6 +133,7 @@ def create_token(
     kind: TokenKind = "access",
     lifetime: timedelta | None = None,
     csrf: str | None = None,
+    epoch: int = 0,
 ) -> str:
     """Return a signed token for ``user_id``.
 
@@ -141,6 +149,9 @@ def create_token(
         Overrides the default lifetime (a negative one makes an expired token, for tests).
     csrf : str, optional
         CSRF token to bind to a session token.
+    epoch : int, optional
+        The user's ``session_epoch`` now; the token is valid only while the user's epoch is
+        still this one.
 
     Returns
     -------
@@ -156,6 +167,7 @@ def create_token(
         "kind": kind,
         # 128 random bits: the id a revocation names (`TokenClaims.revocation_id`).
         "jti": secrets.token_urlsafe(16),
+        "epoch": epoch,
     }
     if csrf is not None:
         claims["csrf"] = csrf
@@ -189,12 +201,17 @@ def decode_token(settings: Settings, token: str) -> TokenClaims:
     jti = claims.get("jti")
     if jti is not None and (not isinstance(jti, str) or not 0 < len(jti) <= MAX_TOKEN_ID):
         raise InvalidTokenError("invalid token")
+    epoch = claims.get("epoch", 0)
+    # bool is an int in Python; a signed token of ours never holds one here.
+    if not isinstance(epoch, int) or isinstance(epoch, bool) or epoch < 0:
+        raise InvalidTokenError("invalid token")
     return TokenClaims(
         user_id=int(sub),
         kind=kind,
         csrf=csrf if isinstance(csrf, str) else None,
         expires_at=datetime.fromtimestamp(int(claims["exp"]), UTC),
         token_id=jti,
+        epoch=epoch,
     )
 
 

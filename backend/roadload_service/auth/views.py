@@ -11,17 +11,12 @@ from fastapi.security import OAuth2PasswordRequestForm
 from pydantic import ValidationError
 from starlette.concurrency import run_in_threadpool
 
-from roadload_service.api.deps import (
-    SESSION_COOKIE,
-    CurrentUser,
-    Reader,
-    SessionDep,
-    SettingsDep,
-)
+from roadload_service.api.deps import SESSION_COOKIE, SessionDep, SettingsDep
 from roadload_service.api.errors import ProblemError, validation_errors
 from roadload_service.api.limits import check_login_rate
 from roadload_service.api.text import require_nul_free
 from roadload_service.auth import service
+from roadload_service.auth.deps import CurrentUser, Reader
 from roadload_service.auth.schemas import MeOut, SessionOut, SignIn, TokenOut, UserOut
 from roadload_service.auth.tokens import create_token, decode_token, new_csrf_token
 
@@ -50,7 +45,7 @@ def issue_token(
     if user is None:
         raise ProblemError(401, _BAD_CREDENTIALS, headers={"WWW-Authenticate": "Bearer"})
     return TokenOut(
-        access_token=create_token(settings, user.id),
+        access_token=create_token(settings, user.id, epoch=user.session_epoch),
         expires_in=settings.access_token_minutes * 60,
     )
 
@@ -113,7 +108,9 @@ async def start_session(
         raise ProblemError(401, _BAD_CREDENTIALS)
     csrf = new_csrf_token()
     lifetime = timedelta(minutes=settings.access_token_minutes)
-    token = create_token(settings, user.id, kind="session", csrf=csrf, lifetime=lifetime)
+    token = create_token(
+        settings, user.id, kind="session", csrf=csrf, lifetime=lifetime, epoch=user.session_epoch
+    )
     claims = decode_token(settings, token)
     response.set_cookie(
         SESSION_COOKIE,
@@ -164,13 +161,13 @@ def current_session(principal: Reader) -> SessionOut:
         "cookie (send `X-CSRF-Token`) or the bearer token from `/auth/token`. A copy of it is "
         "refused with 401 from then on; the user's other sessions and tokens go on. API keys "
         "are revoked by `DELETE /api-keys/{id}`, not here: signing out with a key, shared by "
-        "a system's callers, only clears the cookie."
+        "a system's callers, only clears the cookie. Every sign-out is written to the audit "
+        "log (`user.logout`)."
     ),
 )
 def logout(principal: Reader, session: SessionDep, settings: SettingsDep) -> Response:
     """Revoke the request's session or bearer token, if any, and clear the session cookie."""
-    if principal.token is not None:
-        service.revoke_token(session, principal.token)
+    service.sign_out(session, principal.user.id, principal.token, via=principal.via)
     response = Response(status_code=204)
     response.delete_cookie(
         SESSION_COOKIE, path="/", httponly=True, samesite="strict", secure=settings.cookie_secure

@@ -14,7 +14,7 @@ from sqlalchemy.orm import Session
 from roadload_service.api.deps import SESSION_COOKIE
 from roadload_service.api.limits import FULL_AFTER
 from roadload_service.api.models import RateBucket
-from roadload_service.auth.models import ApiKey, RevokedToken, Role, User
+from roadload_service.auth.models import ApiKey, EventStream, RevokedToken, Role, User
 from roadload_service.auth.tokens import create_token, decode_token, new_csrf_token, signing_key
 from roadload_service.settings import Settings
 from roadload_service.sweeper import sweep_orphans
@@ -176,13 +176,14 @@ def test_api_key_acts_as_owner_within_scope(
     # Also accepted as a bearer token.
     me = client.get("/api/v1/auth/me", headers={"Authorization": f"Bearer {write['key']}"})
     assert me.json()["scope"] == "write"
-    # A read key cannot mint a write key; an engineer cannot hold an admin key.
+    # A key cannot mint keys at all (test_api_keys_cannot_manage_keys); an engineer cannot
+    # hold an admin key.
     response = client.post(
         "/api/v1/api-keys",
         json={"name": "x", "scope": "write"},
         headers={"X-API-Key": str(read["key"])},
     )
-    assert_problem(response, 403)
+    assert_problem(response, 403, "API keys cannot")
     response = client.post(
         "/api/v1/api-keys", json={"name": "x", "scope": "admin"}, headers=engineer.headers
     )
@@ -362,6 +363,9 @@ def test_the_sweeper_purges_expired_revocations_and_full_buckets(
                 RevokedToken(token_id=f"live-{tag}", user_id=viewer.id, expires_at=now + HOUR),
                 RateBucket(key=f"t:idle-{tag}", tokens=0.0, updated_at=now - 2 * FULL_AFTER),
                 RateBucket(key=f"t:busy-{tag}", tokens=0.0, updated_at=now),
+                # Leases of event streams: one of an API process that died, one live.
+                EventStream(id=f"gone-{tag}", user_id=viewer.id, expires_at=now - HOUR),
+                EventStream(id=f"live-{tag}", user_id=viewer.id, expires_at=now + HOUR),
             ]
         )
         session.commit()
@@ -372,6 +376,8 @@ def test_the_sweeper_purges_expired_revocations_and_full_buckets(
         assert session.get(RevokedToken, f"live-{tag}") is not None
         assert session.get(RateBucket, f"t:idle-{tag}") is None
         assert session.get(RateBucket, f"t:busy-{tag}") is not None
+        assert session.get(EventStream, f"gone-{tag}") is None
+        assert session.get(EventStream, f"live-{tag}") is not None
 
 
 def test_a_new_tab_reads_its_sessions_csrf_token(
@@ -393,3 +399,209 @@ def test_a_new_tab_reads_its_sessions_csrf_token(
     # Bearer tokens and API keys have no CSRF token to read.
     assert_problem(client.get("/api/v1/auth/session", headers=engineer.headers), 400, "token")
     assert_problem(client.get("/api/v1/auth/session"), 401)
+
+
+# -- key management is a signed-in write (issue 10) ----------------------------------------------
+def test_api_keys_cannot_manage_keys(
+    app: FastAPI, client: StrictClient, engineer: Actor, admin: Actor, viewer: Actor
+) -> None:
+    # A short-lived read key once minted a key with no expiry and revoked its owner's write key.
+    soon = (datetime.now(UTC) + timedelta(minutes=5)).isoformat()
+    keys = {
+        "read": _issue_key(client, engineer, scope="read", expires_at=soon),
+        "write": _issue_key(client, engineer, scope="write"),
+        "admin": _issue_key(client, admin, scope="admin"),
+    }
+    target = _issue_key(client, engineer, scope="write")
+    for scope, key in keys.items():
+        for headers in ({"X-API-Key": str(key["key"])}, {"Authorization": f"Bearer {key['key']}"}):
+            calls = [
+                client.post(
+                    "/api/v1/api-keys", json={"name": "m", "scope": "read"}, headers=headers
+                ),
+                client.delete(f"/api/v1/api-keys/{target['id']}", headers=headers),
+                client.get("/api/v1/api-keys", headers=headers),
+                client.get(f"/api/v1/api-keys/{target['id']}", headers=headers),
+            ]
+            for response in calls:
+                body = assert_problem(response, 403, "API keys cannot issue, list or revoke")
+                assert "sign in" in body["detail"], scope
+    # Nothing was minted or revoked: the target still works and the owner still has 3 keys.
+    assert (
+        client.get("/api/v1/auth/me", headers={"X-API-Key": str(target["key"])}).status_code == 200
+    )
+    assert client.get("/api/v1/api-keys", headers=engineer.headers).json()["total"] == 3
+    # A signed-in viewer can list (their own) but not issue: issuing is a write.
+    assert client.get("/api/v1/api-keys", headers=viewer.headers).status_code == 200
+    body = {"name": "v", "scope": "read"}
+    response = client.post("/api/v1/api-keys", json=body, headers=viewer.headers)
+    assert_problem(response, 403, "write access required")
+    # A signed-in engineer does it by bearer token (above) and by browser session (with CSRF).
+    with StrictClient(app) as browser:
+        _, csrf = _sign_in(browser, engineer)
+        made = browser.post("/api/v1/api-keys", json=body, headers={"X-CSRF-Token": csrf})
+        assert made.status_code == 201, made.text
+        gone = browser.delete(f"/api/v1/api-keys/{target['id']}", headers={"X-CSRF-Token": csrf})
+        assert gone.status_code == 200 and gone.json()["revoked_at"] is not None
+
+
+# -- a password reset, a disable or a role change ends sessions and tokens (issue 10) -------------
+def _bearer(client: StrictClient, username: str, password: str = PASSWORD) -> dict[str, str]:
+    response = client.post("/api/v1/auth/token", data={"username": username, "password": password})
+    assert response.status_code == 200, response.text
+    return {"Authorization": f"Bearer {response.json()['access_token']}"}
+
+
+def _patch_user(client: StrictClient, admin: Actor, user_id: int, **change: object) -> None:
+    response = client.patch(f"/api/v1/users/{user_id}", json=change, headers=admin.headers)
+    assert response.status_code == 200, response.text
+
+
+def _engineer_with_token_and_key(
+    client: StrictClient, engine: Engine, settings: Settings
+) -> tuple[Actor, dict[str, str], dict[str, str]]:
+    """A new engineer, a bearer token from /auth/token and a write key of theirs."""
+    engineer = make_actor(engine, settings, Role.ENGINEER)
+    token = _bearer(client, engineer.user.username)
+    key = {"X-API-Key": str(_issue_key(client, engineer, scope="write")["key"])}
+    return engineer, token, key
+
+
+def _epoch(engine: Engine, user_id: int) -> int:
+    with Session(engine) as session:
+        user = session.get(User, user_id)
+        assert user is not None
+        return user.session_epoch
+
+
+def test_a_password_reset_ends_every_session_and_token(
+    app: FastAPI, client: StrictClient, engine: Engine, settings: Settings, admin: Actor
+) -> None:
+    engineer = make_actor(engine, settings, Role.ENGINEER)
+    name = engineer.user.username
+    token = _bearer(client, name)
+    key = {"X-API-Key": str(_issue_key(client, engineer, scope="write")["key"])}
+    with StrictClient(app) as browser:
+        _sign_in(browser, engineer)
+        assert browser.get("/api/v1/auth/me").status_code == 200
+        _patch_user(client, admin, engineer.id, password="a new password, long enough")
+        # Every token signed before: from /auth/token, the fixture's, the browser's session.
+        for headers in (token, engineer.headers):
+            assert_problem(
+                client.get("/api/v1/auth/me", headers=headers), 401, "signed out everywhere"
+            )
+        assert_problem(browser.get("/api/v1/auth/me"), 401, "password, role or access changed")
+    # Signing in again with the new password works; the old one is refused.
+    assert (
+        client.get(
+            "/api/v1/auth/me", headers=_bearer(client, name, "a new password, long enough")
+        ).status_code
+        == 200
+    )
+    assert_problem(
+        client.post("/api/v1/auth/token", data={"username": name, "password": PASSWORD}), 401
+    )
+    # API keys are not sessions: a reset does not revoke them (DELETE /api-keys does).
+    assert client.get("/api/v1/auth/me", headers=key).status_code == 200
+    entries = client.get(
+        "/api/v1/audit",
+        params={"object_id": engineer.id, "action": "user.update"},
+        headers=admin.headers,
+    ).json()["items"]
+    assert entries[0]["detail"]["changes"] == {"password": "changed", "sessions_ended": True}
+
+
+def test_disabling_ends_sessions_and_stops_keys(
+    client: StrictClient, engine: Engine, settings: Settings, admin: Actor
+) -> None:
+    engineer, token, key = _engineer_with_token_and_key(client, engine, settings)
+    before = _epoch(engine, engineer.id)
+    _patch_user(client, admin, engineer.id, disabled=True)
+    assert _epoch(engine, engineer.id) == before + 1
+    for headers in (token, engineer.headers, key, {"Authorization": f"Bearer {key['X-API-Key']}"}):
+        assert_problem(client.get("/api/v1/auth/me", headers=headers), 401, "disabled")
+    # Enabling again does not bring the old sessions back (their epoch has passed) and moves
+    # the epoch no further; the keys, never revoked, work again.
+    _patch_user(client, admin, engineer.id, disabled=False)
+    assert _epoch(engine, engineer.id) == before + 1
+    assert_problem(client.get("/api/v1/auth/me", headers=token), 401, "signed out everywhere")
+    assert client.get("/api/v1/auth/me", headers=key).status_code == 200
+    assert (
+        client.get("/api/v1/auth/me", headers=_bearer(client, engineer.user.username)).status_code
+        == 200
+    )
+
+
+def test_a_role_change_ends_sessions_and_caps_the_users_keys(
+    client: StrictClient, engine: Engine, settings: Settings, admin: Actor
+) -> None:
+    engineer, token, key = _engineer_with_token_and_key(client, engine, settings)
+    _patch_user(client, admin, engineer.id, role="viewer")
+    assert_problem(client.get("/api/v1/auth/me", headers=token), 401, "signed out everywhere")
+    # The write key now acts with the owner's new role: reads yes, writes no.
+    me = client.get("/api/v1/auth/me", headers=key).json()
+    assert me["scope"] == "read" and me["role"] == "viewer"
+    # (Refused before the body is looked at, so an empty one does.)
+    assert_problem(client.post("/api/v1/vehicles", json={}, headers=key), 403, "grants read")
+    # A fresh sign-in carries the new role; promoting back gives the key its scope again.
+    fresh = _bearer(client, engineer.user.username)
+    assert client.get("/api/v1/auth/me", headers=fresh).json()["scope"] == "read"
+    _patch_user(client, admin, engineer.id, role="engineer")
+    assert_problem(client.get("/api/v1/auth/me", headers=fresh), 401, "signed out everywhere")
+    assert client.get("/api/v1/auth/me", headers=key).json()["scope"] == "write"
+    # A change that changes nothing (the same role) ends nothing.
+    again = _bearer(client, engineer.user.username)
+    _patch_user(client, admin, engineer.id, role="engineer")
+    assert client.get("/api/v1/auth/me", headers=again).status_code == 200
+
+
+def test_an_admin_resetting_their_own_password_signs_themselves_out(
+    client: StrictClient, engine: Engine, settings: Settings
+) -> None:
+    admin = make_actor(engine, settings, Role.ADMIN)
+    _patch_user(client, admin, admin.id, password="another long admin password")
+    assert_problem(
+        client.get("/api/v1/auth/me", headers=admin.headers), 401, "signed out everywhere"
+    )
+
+
+def test_a_token_with_a_malformed_epoch_is_401(
+    client: StrictClient, settings: Settings, viewer: Actor
+) -> None:
+    exp = int((datetime.now(UTC) + timedelta(hours=1)).timestamp())
+    for epoch in ("0", -1, True, 1.5):
+        claims = {"sub": str(viewer.id), "exp": exp, "kind": "access", "jti": "j", "epoch": epoch}
+        token = jwt.encode(claims, signing_key(settings), algorithm="HS256")
+        response = client.get("/api/v1/auth/me", headers={"Authorization": f"Bearer {token}"})
+        assert_problem(response, 401, "invalid token")
+    # A token signed before tokens carried an epoch counts as epoch 0, the users' first.
+    claims = {"sub": str(viewer.id), "exp": exp, "kind": "access", "jti": "old"}
+    token = jwt.encode(claims, signing_key(settings), algorithm="HS256")
+    assert (
+        client.get("/api/v1/auth/me", headers={"Authorization": f"Bearer {token}"}).status_code
+        == 200
+    )
+
+
+# -- signing out is audited (issue 10) -----------------------------------------------------------
+def test_sign_out_writes_an_audit_entry(
+    app: FastAPI, client: StrictClient, engine: Engine, settings: Settings, admin: Actor
+) -> None:
+    engineer = make_actor(engine, settings, Role.ENGINEER)
+    key = {"X-API-Key": str(_issue_key(client, engineer, scope="read")["key"])}
+    with StrictClient(app) as browser:
+        _, csrf = _sign_in(browser, engineer)
+        assert (
+            browser.post("/api/v1/auth/logout", headers={"X-CSRF-Token": csrf}).status_code == 204
+        )
+    assert client.post("/api/v1/auth/logout", headers=engineer.headers).status_code == 204
+    assert client.post("/api/v1/auth/logout", headers=key).status_code == 204
+    params = {"actor_id": engineer.id, "action": "user.logout"}
+    entries = client.get("/api/v1/audit", params=params, headers=admin.headers).json()["items"]
+    # Newest first: the key (nothing revoked), the bearer token, the browser session.
+    assert [(e["object_type"], e["object_id"]) for e in entries] == [("user", engineer.id)] * 3
+    assert [e["detail"] for e in entries] == [
+        {"via": "api_key", "token_revoked": False},
+        {"via": "token", "token_revoked": True},
+        {"via": "cookie", "token_revoked": True},
+    ]

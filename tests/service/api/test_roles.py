@@ -4,12 +4,16 @@
 when a route has no entry (or an entry names no route): a new endpoint cannot ship without
 stating who may call it. The second calls every route as every kind of caller (ids that do
 not exist, empty bodies) and checks that callers below the minimum get 401/403 and callers
-at or above it get past authorisation (any other status, never a 5xx).
+at or above it get past authorisation (any other status, never a 5xx). Routes in
+`SIGNED_IN_ONLY` also refuse API keys of every scope (403): key management is a signed-in
+write (issue, revoke) or read (list), never something a key does.
 """
 
 from __future__ import annotations
 
 import re
+from collections.abc import Callable
+from typing import Any, get_type_hints
 
 import pytest
 from fastapi import FastAPI
@@ -32,6 +36,8 @@ ROLE_TABLE: dict[str, int] = {
     "GET /docs/oauth2-redirect": ANONYMOUS,
     "GET /healthz": ANONYMOUS,
     "GET /readyz": ANONYMOUS,
+    # Admins, or Prometheus with ROADLOAD_METRICS_TOKEN (tests/service/test_metrics.py).
+    "GET /metrics": ADMIN,
     # The dashboard's page and plotly.js (roadload_service.frontend): public static files; the
     # data behind them comes from the API routes below.
     "GET /": ANONYMOUS,
@@ -45,13 +51,16 @@ ROLE_TABLE: dict[str, int] = {
     f"POST {V1}/users": ADMIN,
     f"GET {V1}/users/{{user_id}}": ADMIN,
     f"PATCH {V1}/users/{{user_id}}": ADMIN,
+    # Key management: a signed-in write to issue or revoke, a signed-in read to list (see
+    # SIGNED_IN_ONLY). A read key once minted a lasting write key and revoked its owner's.
     f"GET {V1}/api-keys": VIEWER,
-    f"POST {V1}/api-keys": VIEWER,
+    f"POST {V1}/api-keys": ENGINEER,
     f"GET {V1}/api-keys/{{key_id}}": VIEWER,
-    f"DELETE {V1}/api-keys/{{key_id}}": VIEWER,
+    f"DELETE {V1}/api-keys/{{key_id}}": ENGINEER,
     f"GET {V1}/audit": ADMIN,
     f"GET {V1}/jobs": ADMIN,
-    f"GET {V1}/jobs/{{job_id}}": ADMIN,
+    # Its owner or an admin; another user's job is a 404 (tests/service/api/test_jobs.py).
+    f"GET {V1}/jobs/{{job_id}}": VIEWER,
     f"GET {V1}/regions": VIEWER,
     f"POST {V1}/regions": ADMIN,
     f"GET {V1}/regions/{{region_id}}": VIEWER,
@@ -109,6 +118,17 @@ ROLE_TABLE: dict[str, int] = {
 }
 
 
+SIGNED_IN_ONLY = frozenset(
+    {
+        f"GET {V1}/api-keys",
+        f"POST {V1}/api-keys",
+        f"GET {V1}/api-keys/{{key_id}}",
+        f"DELETE {V1}/api-keys/{{key_id}}",
+    }
+)
+"""Routes an API key may not call at any scope (403): only a session or bearer token."""
+
+
 def _routes(app: FastAPI) -> set[str]:
     return {f"{r.method} {r.path}" for r in iter_routes(app)}
 
@@ -119,6 +139,24 @@ def test_every_route_has_an_entry(app: FastAPI) -> None:
     assert not missing, f"routes without an entry in ROLE_TABLE: {missing}"
     stale = sorted(ROLE_TABLE.keys() - routes)
     assert not stale, f"ROLE_TABLE entries naming no route: {stale}"
+
+
+def _declared_signed_in(endpoint: Callable[..., Any] | None) -> bool:
+    # The view's parameters as declared: Annotated[Principal, Depends(require_signed_in(...))].
+    if endpoint is None:
+        return False
+    hints = get_type_hints(endpoint, include_extras=True)
+    for hint in hints.values():
+        for extra in getattr(hint, "__metadata__", ()):
+            if getattr(getattr(extra, "dependency", None), "roadload_signed_in", False):
+                return True
+    return False
+
+
+def test_signed_in_routes_are_declared_so(app: FastAPI) -> None:
+    # The table and the views' declarations agree, so the calls below test what the code says.
+    declared = {f"{r.method} {r.path}" for r in iter_routes(app) if _declared_signed_in(r.endpoint)}
+    assert declared == SIGNED_IN_ONLY
 
 
 def _callers(
@@ -164,7 +202,11 @@ def test_routes_enforce_the_table(
                 kwargs["json"] = {}
             response = client.request(method, url, **kwargs)  # type: ignore[arg-type]
             status = response.status_code
-            if level < minimum:
+            by_key = "X-API-Key" in headers
+            if by_key and route in SIGNED_IN_ONLY:
+                if status != 403 or "API keys cannot" not in response.json()["detail"]:
+                    failures.append(f"{route} as {name}: {status}, expected 403 (no keys)")
+            elif level < minimum:
                 expected = 401 if level == ANONYMOUS else 403
                 if status != expected:
                     failures.append(f"{route} as {name}: {status}, expected {expected}")
