@@ -26,6 +26,8 @@ EXPECTED: tuple[str, ...] = (
     "limit refusals checked",
     "faults injected",
     "faults survived",
+    "peak API memory per hostile request",
+    "hostile uploads refused",
     "load p50 idle",
     "load p95 idle",
     "load p99 idle",
@@ -39,6 +41,9 @@ EXPECTED: tuple[str, ...] = (
     "load service p95 busy",
     "load generator late > 20 ms idle",
     "load generator late > 20 ms busy",
+    # written by .ci/run itself (.ci/record_figure.py), not by a test
+    "full suite time",
+    "quick loop time",
 )
 """Rows printed even when absent, so a suite that silently stopped recording shows."""
 

@@ -216,6 +216,37 @@ class Launch:
             cleanup()
 
 
+def seeded_embedded_env(root: Path, **settings: str) -> dict[str, str]:
+    """Return the environment of an embedded setup under ``root``, migrated and seeded.
+
+    SQLite in ``root/data`` (the data directory), the broker in ``root/broker.sqlite``, the
+    test admin password and ``settings`` (``ROADLOAD_*`` names); no other ``ROADLOAD_*``
+    variable of this process leaks in.
+    """
+    data = root / "data"
+    data.mkdir(parents=True, exist_ok=True)
+    env = {k: v for k, v in os.environ.items() if not k.startswith("ROADLOAD_")}
+    env.update(
+        ROADLOAD_DATA_DIR=str(data),
+        ROADLOAD_DATABASE_URL=f"sqlite:///{data / 'roadload.db'}",
+        ROADLOAD_BROKER_URL=f"sqla+sqlite:///{root / 'broker.sqlite'}",
+        ROADLOAD_ADMIN_PASSWORD=ADMIN_PASSWORD,
+        NUMBA_CACHE_DIR=str(NUMBA_CACHE_DIR),
+        PYTHONUNBUFFERED="1",
+        **settings,
+    )
+    done = subprocess.run(
+        [*roadload_exe(), "db", "upgrade", "--seed"],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert done.returncode == 0, done.stdout + done.stderr
+    return env
+
+
 def api_process(env: dict[str, str], port: int, log: Path) -> Process:
     """Start ``roadload api`` on ``port`` (not waiting for it)."""
     return Process([*roadload_exe(), "api", "--host", "127.0.0.1", "--port", str(port)], env, log)

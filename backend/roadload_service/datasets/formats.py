@@ -60,6 +60,59 @@ def _check_nul(rows: list[list[str]], header: list[str]) -> None:
                 raise CsvFormatError(f"{where}: {NUL_MESSAGE}")
 
 
+MAX_TABLE_ROWS = 1000
+"""Most rows a tables CSV may have (it needs one per road type; the cap only bounds memory)."""
+
+_BLANK = " \t\n\x0b\x0c,"  # what a row whose cells are all empty holds
+
+
+def check_extent(text: str, *, columns: int, max_rows: int, what: str) -> int:
+    """Count the rows of a CSV text and check its widest line, before any row is built.
+
+    ``csv.reader`` builds a list per row and the parsers here keep every row: a body of a few
+    MB can hold millions of rows, or one line of millions of empty cells. This pass holds one
+    line at a time (``str.count`` on each) and refuses either before anything is parsed.
+
+    Parameters
+    ----------
+    text : str
+    columns : int
+        Fields a line has; a line with more is refused (no cell of these layouts holds a
+        comma, so a comma always separates fields).
+    max_rows : int
+        Most rows after the header (blank rows are not counted).
+    what : str
+        The layout's name for messages (``"survey"``).
+
+    Returns
+    -------
+    int
+        The number of non-blank rows after the header (an upper bound: a quoted line break
+        would be counted twice, and no valid file has one).
+
+    Raises
+    ------
+    CsvFormatError
+        ``row 7: more than 15 columns, expected 15`` or ``more than 100000 survey rows; this
+        service takes at most 100000``.
+    """
+    # csv.reader ends a row at \r as well as at \n.
+    normalised = text.replace("\r\n", "\n").replace("\r", "\n") if "\r" in text else text
+    rows = -1  # the header is not a row
+    for line in io.StringIO(normalised):
+        if line.count(",") >= columns:
+            # Numbered as the parsers number rows: the header is row 1, blank rows skipped.
+            number = rows + 2
+            raise CsvFormatError(f"row {number}: more than {columns} columns, expected {columns}")
+        if line.strip(_BLANK):
+            rows += 1
+            if rows > max_rows:
+                raise CsvFormatError(
+                    f"more than {max_rows} {what} rows; this service takes at most {max_rows}"
+                )
+    return max(rows, 0)
+
+
 def _reader(text: str) -> tuple[list[str], list[list[str]]]:
     rows = [row for row in csv.reader(io.StringIO(text)) if any(cell.strip() for cell in row)]
     if not rows:
@@ -94,9 +147,12 @@ def tables_from_csv(text: str) -> dict[str, Any]:
     Raises
     ------
     CsvFormatError
-        On a wrong header, a missing or repeated road type, a non-number, or differing
-        ``surveyed_customers``. Value checks (usage sums) are the dataset's, done later.
+        On more than `MAX_TABLE_ROWS` rows or a line wider than the layout (checked before
+        any row is parsed), a wrong header, a missing or repeated road type, a non-number,
+        or differing ``surveyed_customers``. Value checks (usage sums) are the dataset's,
+        done later.
     """
+    check_extent(text, columns=len(TABLE_COLUMNS), max_rows=MAX_TABLE_ROWS, what="table")
     header, rows = _reader(text)
     if tuple(header) != TABLE_COLUMNS:
         raise CsvFormatError(f"header must be {','.join(TABLE_COLUMNS)}")
@@ -143,14 +199,22 @@ def survey_to_csv(rows: Any) -> str:
     return out.getvalue()
 
 
-def survey_from_csv(text: str) -> list[list[float]]:
+def survey_from_csv(text: str, max_rows: int) -> list[list[float]]:
     """Parse the survey CSV into rows of 15 percentages.
+
+    Parameters
+    ----------
+    text : str
+    max_rows : int
+        Most respondent rows accepted, counted (`check_extent`) before any row is parsed.
 
     Raises
     ------
     CsvFormatError
-        On a wrong header, a row of the wrong length, a non-number or no rows at all.
+        On more rows than ``max_rows``, a wrong header, a row of the wrong length, a
+        non-number or no rows at all.
     """
+    check_extent(text, columns=len(SURVEY_COLUMNS), max_rows=max_rows, what="survey")
     header, rows = _reader(text)
     if tuple(header) != SURVEY_COLUMNS:
         raise CsvFormatError(f"header must be the 15 situations {','.join(SURVEY_COLUMNS)}")

@@ -1,9 +1,12 @@
 """Reading an upload with the core readers, and checking channel maps against what was read.
 
-An upload is parsed once, when it arrives: the readers' one-line `roadload.MeasurementError`
-becomes the 422 detail, and what they found (`roadload.Measurement.summary`: channels, units,
-rate, duration) is stored with the row. A channel map is checked against that summary, so a
-later ``PATCH`` or an estimation request never re-reads a large file inside a request.
+An upload is parsed once, when it arrives, by a bounded parser process
+(`roadload_service.measurements.sandbox` calls `read_file` there, never in the API's own
+process; the estimation worker calls it in its own): the readers' one-line
+`roadload.MeasurementError` becomes the 422 detail, and what they found
+(`roadload.Measurement.summary`: channels, units, rate, duration) is stored with the row. A
+channel map is checked against that summary, so a later ``PATCH`` or an estimation request
+never re-reads a large file inside a request.
 """
 
 from __future__ import annotations

@@ -20,6 +20,7 @@ from python_multipart.multipart import MultipartParser, parse_options_header
 from starlette.concurrency import run_in_threadpool
 
 from roadload_service.api.text import NUL, NUL_MESSAGE
+from roadload_service.filemodes import open_private
 
 MEASUREMENT_DIR = "measurements"
 """Sub-directory of the data directory holding the uploaded files."""
@@ -204,7 +205,7 @@ class _Receiver:
             return
         if self._fh is None:
             self.directory.mkdir(parents=True, exist_ok=True)
-            self._fh = open(self.tmp_path, "xb")
+            self._fh = open_private(self.tmp_path)  # 0600 whatever the umask
         for chunk in self._pending:
             self._digest.update(chunk)
             self._fh.write(chunk)
@@ -215,7 +216,7 @@ class _Receiver:
         if self.tmp_path is not None and self._fh is None:
             # An empty file: still a file.
             self.directory.mkdir(parents=True, exist_ok=True)
-            self._fh = open(self.tmp_path, "xb")
+            self._fh = open_private(self.tmp_path)  # 0600 whatever the umask
         if self._fh is not None:
             self._fh.flush()
             os.fsync(self._fh.fileno())

@@ -7,23 +7,15 @@ from typing import Annotated, Any
 
 from fastapi import APIRouter, Query, Request, Response
 from pydantic import ValidationError
-from starlette.concurrency import run_in_threadpool
 from starlette.requests import ClientDisconnect
 
 from roadload import MeasurementError
 from roadload_service.api.bodies import declared_length
-from roadload_service.api.deps import (
-    PageDep,
-    Reader,
-    SessionDep,
-    SettingsDep,
-    Writer,
-    owned_or_admin,
-    paginated,
-)
+from roadload_service.api.deps import PageDep, SessionDep, SettingsDep, paginated
 from roadload_service.api.errors import ProblemError, validation_errors
-from roadload_service.api.idempotency import DeferredIdempotencyDep, fingerprint_of
-from roadload_service.measurements import parsing, service, storage
+from roadload_service.api.idempotency import fingerprint_of
+from roadload_service.auth.deps import DeferredIdempotencyDep, Reader, Writer, owned_or_admin
+from roadload_service.measurements import parsing, sandbox, service, storage
 from roadload_service.measurements.schemas import (
     MeasurementList,
     MeasurementMetadata,
@@ -63,10 +55,6 @@ def _metadata(fields: dict[str, str]) -> MeasurementMetadata:
         raise ProblemError(422, detail, title="Validation failed", errors=errors) from exc
 
 
-def _unreadable(exc: MeasurementError, filename: str) -> ProblemError:
-    return ProblemError(422, parsing.message(exc, filename), title="Unreadable measurement")
-
-
 def _check_size(summary: dict[str, Any], settings: Settings) -> None:
     """Refuse (422) a recording with more samples or channels than this service takes."""
     samples, channels = int(summary["n_samples"]), len(summary["channels"])
@@ -90,21 +78,40 @@ def _check_size(summary: dict[str, Any], settings: Settings) -> None:
         )
 
 
+def parse_limits(settings: Settings) -> sandbox.ParseLimits:
+    """Return what one upload's parser process may use, from the settings."""
+    return sandbox.ParseLimits(
+        timeout_s=settings.parse_timeout_s,
+        memory_bytes=settings.parse_memory_bytes,
+        max_samples=settings.max_measurement_samples,
+        max_channels=settings.max_measurement_channels,
+        concurrency=settings.parse_concurrency,
+    )
+
+
 async def _parse(
-    upload: storage.StoredUpload, metadata: MeasurementMetadata
+    upload: storage.StoredUpload, metadata: MeasurementMetadata, settings: Settings
 ) -> tuple[dict[str, Any], dict[str, Any], dict[str, Any] | None]:
     """Read the received file; return its summary, read options and checked channel map.
 
-    Runs in a worker thread and before any database work of the request, so no transaction
-    (nor SQLite's write lock) is held while a large file is parsed.
+    The file is read by a bounded child process (`roadload_service.measurements.sandbox`),
+    which checks the sample and channel counts on the file's metadata before decoding it; the
+    request awaits it on the event loop, holding no thread. It runs before any database work
+    of the request, so no transaction (nor SQLite's write lock) is held while a file is read.
     """
     file_format = metadata.format or storage.FORMATS[upload.extension]
     options = parsing.read_options(metadata)
     try:
-        measurement = await run_in_threadpool(parsing.read_file, upload.path, file_format, options)
-    except MeasurementError as exc:
-        raise _unreadable(exc, upload.original_filename) from exc
-    summary = measurement.summary()
+        summary = await sandbox.get_pool().parse(
+            upload.path, file_format, options, parse_limits(settings)
+        )
+    except sandbox.ParseRefusedError as exc:
+        detail = exc.detail
+        if exc.title == "Unreadable measurement":
+            detail = parsing.message(MeasurementError(detail), upload.original_filename)
+        raise ProblemError(
+            exc.status, detail, title=exc.title, headers=exc.headers, **exc.extra
+        ) from exc
     cmap = None
     if metadata.channel_map is not None:
         try:
@@ -126,8 +133,10 @@ async def _parse(
         "once the file is complete and on disk: a failed or aborted upload leaves nothing. "
         "The file is then read with the core readers (CSV options from the metadata): an "
         "unreadable file, or a `channel_map` that does not fit it, is a 422 naming the "
-        "problem, and nothing is stored. The answer lists the detected channels, their units, "
-        "the sample rate and the duration."
+        "problem, and nothing is stored. The file is read by a separate process with limits "
+        "on memory (413 past it), CPU and wall-clock time (422); its samples and channels are "
+        "counted from the file's metadata before anything is decoded. The answer lists the "
+        "detected channels, their units, the sample rate and the duration."
     ),
     openapi_extra={
         "requestBody": {
@@ -162,7 +171,7 @@ async def upload_measurement(
         raise ProblemError(400, "the client disconnected during the upload") from exc
     try:
         metadata = _metadata(upload.fields)
-        summary, options, cmap = await _parse(upload, metadata)
+        summary, options, cmap = await _parse(upload, metadata, settings)
         _check_size(summary, settings)
         replay = idem.begin(
             fingerprint_of(upload.sha256, upload.original_filename, metadata.model_dump_json())

@@ -269,3 +269,37 @@ def test_idempotent_upload_replays_without_a_second_file(
     other = _upload(client, engineer, _csv(column="other"), headers=headers)
     assert_problem(other, 422, "different")
     assert _files(settings) == files
+
+
+def _limited(settings: Settings, engine: Engine, **update: Any) -> StrictClient:
+    return StrictClient(create_app(settings.model_copy(update=update), engine=engine))
+
+
+def test_a_parser_over_its_limits_is_refused_and_stores_nothing(
+    settings: Settings, engine: Engine, engineer: Actor
+) -> None:
+    files, rows = _files(settings), _rows(engine)
+    slow = _csv(300_000)  # a second or more of the CSV reader, in the parser process
+    with _limited(settings, engine, parse_timeout_s=0.2) as client:
+        problem = assert_problem(_upload(client, engineer, slow), 422, "took longer than 0.2 s")
+        assert problem["title"] == "Measurement too slow to read" and problem["limit"] == 0.2
+    # Less address space than the parser's interpreter already maps: nothing more fits.
+    with _limited(settings, engine, parse_memory_bytes=256 * 1024**2) as client:
+        problem = assert_problem(_upload(client, engineer), 413, "ROADLOAD_PARSE_MEMORY_BYTES")
+        assert problem["limit"] == 256 * 1024**2
+    assert _files(settings) == files and _rows(engine) == rows
+
+
+def test_self_linked_mdf4_is_422_naming_the_cycle(
+    client: StrictClient, engine: Engine, settings: Settings, engineer: Actor
+) -> None:
+    import struct
+
+    data = bytearray(_mdf4())
+    dg = struct.unpack_from("<Q", data, 64 + 24)[0]
+    struct.pack_into("<Q", data, dg + 24, dg)  # the data group is its own next one
+    files, rows = _files(settings), _rows(engine)
+    response = _upload(client, engineer, bytes(data), name="loop.mf4", metadata={})
+    problem = assert_problem(response, 422, "loop.mf4: corrupt MDF4 file: the data group chain")
+    assert "link cycle" in problem["detail"]
+    assert _files(settings) == files and _rows(engine) == rows
