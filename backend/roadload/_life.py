@@ -17,9 +17,9 @@ import numpy.typing as npt
 from roadload._population import (
     TABLE_QUANTILES,
     Interval,
-    bootstrap_plan,
     bootstrap_quantile,
     quantile_key,
+    streamed_bootstrap_plan,
 )
 from roadload._result import CampaignResult
 
@@ -193,7 +193,7 @@ def compare(
 
     def replicate_quantiles(r: CampaignResult) -> npt.NDArray[np.float64]:
         n, m = r.settings.simulations_per_situation, r.population.usage.shape[0]
-        plan = bootstrap_plan(r.seed, n, m, b)
+        plan = streamed_bootstrap_plan(r.seed, n, m, b)  # the same plan, block by block
         return bootstrap_quantile(
             r.simulations.damage[criterion],
             r.customer_simulation,

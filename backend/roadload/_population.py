@@ -6,7 +6,7 @@ mileage is ``D_c = Σ_j p_cj · (mileage / L) · d[s_c, j]`` (damage scales with
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -20,6 +20,10 @@ BOOTSTRAP_STREAM = 2
 """Spawn key of the bootstrap resampling of the design quantile (and of comparisons)."""
 CONVERGENCE_STREAM = 3
 """Spawn key of the bootstrap behind the convergence curve."""
+
+BLOCK_DRAWS = 2_000_000
+"""Resampling indices a bootstrap holds at once (16 MB of int64), per kind: a block of
+replicates is at most this many simulated or virtual customers."""
 
 TABLE_QUANTILES: tuple[float, ...] = (0.01, 0.10, 0.50, 0.90, 0.99)
 """Population quantiles listed in quantile and life tables."""
@@ -166,13 +170,73 @@ class BootstrapPlan:
         )
 
 
+@dataclass(frozen=True)
+class StreamedBootstrapPlan:
+    """The plan of `bootstrap_plan`, drawn block by block of replicates whenever it is used.
+
+    `blocks` yields exactly the rows `bootstrap_plan` would hold, from the same stream in the
+    same order, so a bootstrap over it gives the same numbers; but at most a block of them is
+    in memory, whatever ``replicates × n_customers`` is (the whole plan of 10⁵ replicates of
+    10⁵ customers would be 80 GB).
+
+    Attributes
+    ----------
+    seed, n_simulated, n_customers, replicates : int
+        As for `bootstrap_plan`.
+    block_draws : int
+        At most this many indices of each kind per block (at least one replicate).
+    """
+
+    seed: int
+    n_simulated: int
+    n_customers: int
+    replicates: int
+    block_draws: int = BLOCK_DRAWS
+
+    def block_replicates(self) -> int:
+        """Return the replicates of one block."""
+        return max(1, self.block_draws // max(1, self.n_simulated, self.n_customers))
+
+    def blocks(self) -> Iterator[BootstrapPlan]:
+        """Yield the plan's rows in blocks of `block_replicates`, in order.
+
+        Notes
+        -----
+        `BootstrapPlan.draw` takes all B × N simulated indices from the stream, then all
+        B × M customer indices. Bounded integers are drawn one after another from the
+        stream (rejection sampling, the generator keeping any half-used word in its state),
+        so drawing them in consecutive blocks gives the same sequence. Two generators
+        follow the two parts: one from the stream's start, one moved past the simulated
+        part by drawing (and dropping) it block by block first.
+        """
+        key = (self.n_simulated, self.n_customers)
+        rows = self.block_replicates()
+        sizes = [min(rows, self.replicates - start) for start in range(0, self.replicates, rows)]
+        simulated = stream_generator(self.seed, BOOTSTRAP_STREAM, *key)
+        customers = stream_generator(self.seed, BOOTSTRAP_STREAM, *key)
+        for size in sizes:
+            customers.integers(0, self.n_simulated, size=(size, self.n_simulated))
+        for size in sizes:
+            yield BootstrapPlan(
+                simulated=simulated.integers(0, self.n_simulated, size=(size, self.n_simulated)),
+                customers=customers.integers(0, self.n_customers, size=(size, self.n_customers)),
+            )
+
+
+def streamed_bootstrap_plan(
+    seed: int, n_simulated: int, n_customers: int, replicates: int
+) -> StreamedBootstrapPlan:
+    """Return `bootstrap_plan` of these arguments as a plan drawn in blocks when used."""
+    return StreamedBootstrapPlan(seed, n_simulated, n_customers, replicates)
+
+
 def bootstrap_quantile(
     simulations: npt.NDArray[np.float64],
     simulation_index: npt.NDArray[np.int64],
     usage: npt.NDArray[np.float64],
     scale: float,
     quantile: float,
-    plan: BootstrapPlan,
+    plan: BootstrapPlan | StreamedBootstrapPlan,
 ) -> npt.NDArray[np.float64]:
     """Return the population damage quantile of every bootstrap replicate.
 
@@ -188,13 +252,24 @@ def bootstrap_quantile(
     # matrix product, after which a replicate is a gather of M entries instead of M × 15.
     g = scale * (usage @ simulations.T)
     out = np.empty(plan.replicates)
-    block = max(1, 2_000_000 // max(1, plan.customers.shape[1]))  # bound the (B, M) temporaries
-    for start in range(0, plan.replicates, block):
-        rows = plan.customers[start : start + block]
-        sims = np.take_along_axis(
-            plan.simulated[start : start + block], simulation_index[rows], axis=1
+    # Each replicate's quantile depends on its own row only, so how the rows are blocked (to
+    # bound the (B, M) temporaries, or as a streamed plan draws them) changes no number.
+    if isinstance(plan, StreamedBootstrapPlan):
+        blocks: Iterator[BootstrapPlan] = plan.blocks()
+    else:
+        block = max(1, BLOCK_DRAWS // max(1, plan.customers.shape[1]))
+        blocks = (
+            BootstrapPlan(
+                plan.simulated[start : start + block], plan.customers[start : start + block]
+            )
+            for start in range(0, plan.replicates, block)
         )
-        out[start : start + block] = np.quantile(g[rows, sims], quantile, axis=1)
+    start = 0
+    for part in blocks:
+        rows = part.customers
+        sims = np.take_along_axis(part.simulated, simulation_index[rows], axis=1)
+        out[start : start + rows.shape[0]] = np.quantile(g[rows, sims], quantile, axis=1)
+        start += rows.shape[0]
     return out
 
 

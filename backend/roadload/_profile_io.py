@@ -43,7 +43,6 @@ OpenCRG (``.crg``, ASCII ``LRFI`` layout of ASAM OpenCRG 1.2)
 from __future__ import annotations
 
 import csv
-import io
 import math
 import numbers
 import os
@@ -141,12 +140,38 @@ def write_profile_csv(
     -----
     Values are written with ``repr``, the shortest text that reads back as the same float64.
     """
-    h, step = _profile(heights, spatial_step_m)
-    distance = np.arange(h.size) * step
-    lines = [CSV_HEADER]
-    lines.extend(f"{x!r},{z!r}" for x, z in zip(distance.tolist(), h.tolist(), strict=True))
+    chunks = iter_profile_csv(heights, spatial_step_m)
     with _open_text(path_or_textfile, "w") as stream:
-        stream.write("\n".join(lines) + "\n")
+        for chunk in chunks:
+            stream.write(chunk)
+
+
+TEXT_CHUNK_ROWS: Final[int] = 16_384
+"""Rows of one chunk of `iter_profile_csv` and `iter_opencrg` (about 0.5 MB of text)."""
+
+
+def iter_profile_csv(
+    heights: npt.ArrayLike, spatial_step_m: float, *, rows: int = TEXT_CHUNK_ROWS
+) -> Iterator[str]:
+    """Return the text of `write_profile_csv` as an iterator of chunks of ``rows`` rows.
+
+    The profile is validated now (the same `ValueError` as `write_profile_csv`); the text is
+    made as the chunks are taken, so a server can stream a long profile holding one chunk of
+    text at a time instead of the whole file. The chunks joined are the file, byte for byte
+    (`write_profile_csv` writes them).
+    """
+    h, step = _profile(heights, spatial_step_m)
+
+    def chunks() -> Iterator[str]:
+        yield CSV_HEADER + "\n"
+        for start in range(0, h.size, rows):
+            stop = min(start + rows, h.size)
+            # i Δx of the whole array's np.arange(n) * Δx: the same int64 times the same step.
+            distance = np.arange(start, stop) * step
+            pairs = zip(distance.tolist(), h[start:stop].tolist(), strict=True)
+            yield "".join(f"{x!r},{z!r}\n" for x, z in pairs)
+
+    return chunks()
 
 
 def read_profile_csv(path_or_textfile: PathOrText) -> tuple[FloatArray, FloatArray]:
@@ -271,6 +296,26 @@ def write_opencrg(
     The layout is described in the module docstring. The output is deterministic (no time
     stamp), so it can be compared with a reference file.
     """
+    chunks = iter_opencrg(heights, spatial_step_m, comment=comment, half_width_m=half_width_m)
+    with _open_text(path_or_textfile, "w") as stream:
+        for chunk in chunks:
+            stream.write(chunk)
+
+
+def iter_opencrg(
+    heights: npt.ArrayLike,
+    spatial_step_m: float,
+    *,
+    comment: str = DEFAULT_CRG_COMMENT,
+    half_width_m: float = 0.5,
+    rows: int = TEXT_CHUNK_ROWS,
+) -> Iterator[str]:
+    """Return the text of `write_opencrg` as an iterator of chunks of ``rows`` records.
+
+    Everything is validated now (the same `ValueError` as `write_opencrg`), except a height
+    too large for its field, which is found when its chunk is made. The chunks joined are
+    the file, byte for byte (`write_opencrg` writes them).
+    """
     h, step = _profile(heights, spatial_step_m)
     width = _positive_length("half_width_m", half_width_m)
     end_u = (h.size - 1) * step
@@ -297,13 +342,14 @@ def write_opencrg(
     for line in header:
         if len(line) > _CRG_HEADER_MAX:
             raise ValueError(f"OpenCRG header record longer than 72 characters: {line!r}")
-    with _open_text(path_or_textfile, "w") as stream:
-        stream.write("\n".join(header) + "\n")
-        buffer = io.StringIO()
-        for z in h.tolist():
+
+    def chunks() -> Iterator[str]:
+        yield "\n".join(header) + "\n"
+        for start in range(0, h.size, rows):
             # the three long sections are identical: format once, repeat
-            buffer.write(_lrfi_field(z) * 3 + "\n")
-        stream.write(buffer.getvalue())
+            yield "".join(_lrfi_field(z) * 3 + "\n" for z in h[start : start + rows].tolist())
+
+    return chunks()
 
 
 def _strip_inline_comment(line: str) -> str:

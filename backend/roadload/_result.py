@@ -13,14 +13,12 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from roadload import __version__
 from roadload._campaign import ProgressCallback, SimulationBlock, run_simulations
 from roadload._datasets import RegionDataset
 from roadload._population import (
     CONVERGENCE_STREAM,
     Interval,
     PopulationDraws,
-    bootstrap_plan,
     bootstrap_quantile,
     convergence_curve,
     customer_damage,
@@ -29,10 +27,12 @@ from roadload._population import (
     percentile_interval,
     quantile_table,
     stream_generator,
+    streamed_bootstrap_plan,
 )
 from roadload._quarter_car import Vehicle
 from roadload._settings import CampaignSettings
 from roadload._situations import N_SITUATIONS, SITUATIONS
+from roadload._version import __version__
 
 SCHEMA_VERSION = 1
 
@@ -293,7 +293,8 @@ def build_result(
     index = draws.simulation_index(n)
     scale = settings.mileage_km / settings.profile_length_km
     q = settings.design_quantile
-    plan = bootstrap_plan(seed, n, m, settings.bootstrap_replicates)
+    # Drawn block by block whenever it is used: the whole plan is B × (N + M) indices.
+    plan = streamed_bootstrap_plan(seed, n, m, settings.bootstrap_replicates)
     customers, quantiles, intervals, convergence, contributions = {}, {}, {}, {}, {}
     for criterion, d in simulations.damage.items():
         damage = customer_damage(d, index, draws.usage, scale)

@@ -37,12 +37,35 @@ class Settings(BaseSettings):
     max_measurement_samples, max_measurement_channels : int
         Largest recording accepted at upload: time samples and channels (422 above them,
         nothing stored). Defaults: 20 million samples (11 h at 500 Hz), 256 channels.
+    parse_timeout_s : float
+        Wall-clock time an upload's parser process may take (also its CPU-time limit, whole
+        seconds); past it the process is killed and the upload refused with 422.
+    parse_memory_bytes : int
+        Address space of an upload's parser process (``RLIMIT_AS``; its interpreter, numpy and
+        asammdf take about 400 MB of it); a file needing more is refused with 413.
+    parse_concurrency : int
+        Uploads parsed at once by each API process; more wait for a free parser (503 after
+        ``parse_timeout_s``).
+    max_survey_rows : int
+        Largest survey CSV imported into a dataset version, in respondent rows (422 above it,
+        counted before the rows are parsed). Default: as `max_virtual_customers`.
     max_campaign_samples : int
         Largest campaign accepted at submission, in simulated road samples: simulated
         customers × situations × profile length ÷ spatial step (422 above it). The default,
         10¹⁰, is about 30 times the paper's campaign (50 × 15 × 20 km ÷ 0.05 m).
+    max_profile_samples : int
+        Largest simulated road profile, in samples: profile length ÷ spatial step (422 at
+        submission above it). One profile is generated whole, in a worker and again for a
+        road download, so this bounds their memory (8 bytes a sample and a few copies). The
+        default, 4·10⁶, is 200 km at 0.05 m, ten times the paper's profile.
+    max_bootstrap_draws : int
+        Largest bootstrap of a campaign: replicates × virtual customers (422 at submission
+        above it). The bootstrap is drawn in blocks, so its memory is bounded whatever the
+        size; this bounds its time, in the worker and in every comparison the API computes.
+        The default, 10⁸, is 1000 replicates of the largest population.
     max_active_jobs_per_user : int
-        Queued or running jobs a user may have; one more is refused with 429.
+        Queued or running jobs a user may have; one more is refused with 429. A comparison
+        counts as one while the API computes it.
     login_rate_per_minute : int
         Sign-in attempts per client address and minute (bursts up to as many); 0: no limit.
     submit_rate_per_minute : int
@@ -72,6 +95,41 @@ class Settings(BaseSettings):
         Lifetime of a bearer or browser-session token, minutes.
     cookie_secure : bool
         Whether the session cookie carries the ``Secure`` attribute (set it behind HTTPS).
+    max_event_streams_per_user : int
+        Server-Sent Events streams (campaign progress) a user may have open at once, across
+        all API processes; one more is refused with 429. Default 4.
+    event_stream_recheck_s : float
+        How often an open event stream checks its caller's credentials again (signed out,
+        expired, revoked, user disabled, password or role changed) and ends if they no longer
+        hold, s.
+    max_anonymous_body_bytes : int
+        Largest request body of a caller without credentials (sign-in forms are tiny): a
+        larger one is refused with 413 before it is read, so no unauthenticated request makes
+        the API buffer or parse more than this.
+    large_body_bytes : int
+        A request whose body is larger (or of unknown length) is a large request;
+        credentials it carries are checked before its body is read (401 without reading it).
+    max_concurrent_large_requests : int
+        Large requests each API process reads at once; one more is answered 503 with
+        ``Retry-After`` before its body is read.
+    evidence_min_drives_for_std : int
+        Accepted drives (one per upload) a road type needs before a dataset version built from
+        estimations takes its standard deviations from them; with fewer, the road type keeps
+        the previous version's stds (its means still come from the drives). Default 5.
+    metrics_token : pydantic.SecretStr or None
+        Bearer token a Prometheus server presents to read ``GET /metrics`` of the API
+        (``Authorization: Bearer <token>``), at least 32 bytes. Admins may read it with their
+        own credentials; anyone else gets 401/403, as queue sizes per kind are not public.
+    metrics_dir : pathlib.Path or None
+        Directory where a worker's pool processes keep their metric files (prometheus-client's
+        multiprocess mode), emptied at the worker's start: one directory per worker. An API
+        process on the same machine given the same directory serves those metrics on its
+        ``/metrics`` too (``roadload serve`` sets ``<data dir>/metrics`` for both).
+    worker_metrics_port : int or None
+        Port on which each worker's main process serves its metrics (the sum over its pool
+        processes) for Prometheus; None (the default): no listener.
+    worker_metrics_host : str
+        Address of that listener; the loopback by default, since it has no authentication.
     """
 
     model_config = SettingsConfigDict(env_prefix="ROADLOAD_", extra="ignore")
@@ -87,6 +145,12 @@ class Settings(BaseSettings):
     max_measurement_samples: int = Field(default=20_000_000, gt=0)
     max_measurement_channels: int = Field(default=256, gt=0)
     max_campaign_samples: int = Field(default=10_000_000_000, gt=0)
+    parse_timeout_s: float = Field(default=60.0, gt=0)
+    parse_memory_bytes: int = Field(default=4 * 1024**3, ge=256 * 1024**2)
+    parse_concurrency: int = Field(default=2, gt=0)
+    max_survey_rows: int = Field(default=100_000, gt=0)
+    max_profile_samples: int = Field(default=4_000_000, gt=0)
+    max_bootstrap_draws: int = Field(default=100_000_000, gt=0)
     max_active_jobs_per_user: int = Field(default=25, gt=0)
     login_rate_per_minute: int = Field(default=100, ge=0)
     submit_rate_per_minute: int = Field(default=120, ge=0)
@@ -99,6 +163,16 @@ class Settings(BaseSettings):
     secret_key: SecretStr | None = None
     access_token_minutes: int = Field(default=12 * 60, gt=0)
     cookie_secure: bool = False
+    max_event_streams_per_user: int = Field(default=4, gt=0)
+    event_stream_recheck_s: float = Field(default=5.0, gt=0, le=60)
+    max_anonymous_body_bytes: int = Field(default=64 * 1024, gt=0)
+    large_body_bytes: int = Field(default=1024 * 1024, gt=0)
+    max_concurrent_large_requests: int = Field(default=4, gt=0)
+    evidence_min_drives_for_std: int = Field(default=5, ge=2)
+    metrics_token: SecretStr | None = Field(default=None, min_length=32)
+    metrics_dir: Path | None = None
+    worker_metrics_port: int | None = Field(default=None, ge=1, le=65535)
+    worker_metrics_host: str = "127.0.0.1"
 
     @field_validator("secret_key")
     @classmethod

@@ -4,6 +4,7 @@ import pytest
 from roadload._population import (
     BootstrapPlan,
     PopulationDraws,
+    StreamedBootstrapPlan,
     bootstrap_plan,
     bootstrap_quantile,
     convergence_sizes,
@@ -13,6 +14,7 @@ from roadload._population import (
     percentile_interval,
     quantile_key,
     quantile_table,
+    streamed_bootstrap_plan,
 )
 
 
@@ -116,3 +118,37 @@ def test_bootstrap_replicate_is_the_resampled_population_quantile() -> None:
         s = plan.simulated[b][index[c]]
         want = np.quantile(3.0 * (draws.usage[c] * d[s]).sum(axis=1), 0.9)
         assert reps[b] == pytest.approx(want, rel=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("n", "m", "b", "block_draws"),
+    [(7, 13, 33, 65), (1, 5, 11, 10), (50, 2000, 101, 14_000), (3, 1001, 9, 1)],
+)
+def test_a_streamed_plan_draws_the_plan_block_by_block(
+    n: int, m: int, b: int, block_draws: int
+) -> None:
+    # Odd sizes and blocks, a block of one replicate, N = 1 (no draws at all for it): the
+    # blocks hold exactly the rows of the whole plan, drawn from the same stream.
+    whole = bootstrap_plan(9, n, m, b)
+    streamed = StreamedBootstrapPlan(9, n, m, b, block_draws=block_draws)
+    blocks = list(streamed.blocks())
+    assert len(blocks) == -(-b // streamed.block_replicates()) and len(blocks) > 1
+    assert max(part.customers.size for part in blocks) <= max(block_draws, m)
+    assert np.array_equal(np.vstack([p.simulated for p in blocks]), whole.simulated)
+    assert np.array_equal(np.vstack([p.customers for p in blocks]), whole.customers)
+    assert np.array_equal(np.vstack([p.customers for p in streamed.blocks()]), whole.customers)
+
+
+def test_a_streamed_plan_gives_the_same_replicates_bit_for_bit() -> None:
+    rng = np.random.default_rng(4)
+    n, m, b = 12, 700, 150
+    d = rng.lognormal(size=(n, 15))
+    draws = draw_population(3, m, "dirichlet", np.full(15, 100 / 15), concentration=20.0)
+    index = draws.simulation_index(n)
+    whole = bootstrap_quantile(d, index, draws.usage, 1e4, 0.99, bootstrap_plan(3, n, m, b))
+    streamed = streamed_bootstrap_plan(3, n, m, b)
+    assert streamed == StreamedBootstrapPlan(3, n, m, b)
+    small_blocks = StreamedBootstrapPlan(3, n, m, b, block_draws=3 * m)
+    for plan in (streamed, small_blocks):
+        got = bootstrap_quantile(d, index, draws.usage, 1e4, 0.99, plan)
+        assert got.tobytes() == whole.tobytes()

@@ -7,36 +7,45 @@ the campaign service), so no campaign is run and no worker is needed.
 
 from __future__ import annotations
 
+import asyncio
 import hashlib
 import json
 import math
 import secrets
+import socket
 import threading
 import time
+import tracemalloc
+import types
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
 from datetime import UTC, datetime
+from pathlib import Path
 from typing import Any, get_type_hints
 
+import httpx
+import numpy as np
 import pytest
 from fastapi import FastAPI
 from sqlalchemy import Engine, select, update
 from sqlalchemy.orm import Session
 
-from roadload import N_SITUATIONS
+from roadload import N_SITUATIONS, bootstrap_quantile, streamed_bootstrap_plan
+from roadload_service.api.bodies import ANONYMOUS_SETTING, BodyLimitMiddleware
 from roadload_service.api.deps import Page
-from roadload_service.api.limits import (
-    ACTIVE_JOBS_RETRY_AFTER_S,
-    TokenBucket,
-    campaign_samples,
-    purge_idle_buckets,
-    username_key,
-)
+from roadload_service.api.limits import TokenBucket, purge_idle_buckets, username_key
 from roadload_service.api.models import RateBucket
 from roadload_service.app import iter_routes
+from roadload_service.auth.deps import authenticate
+from roadload_service.campaigns import comparisons
 from roadload_service.campaigns import service as campaigns
+from roadload_service.campaigns.limits import campaign_samples, surveyed_customers
+from roadload_service.jobs.limits import ACTIVE_JOBS_RETRY_AFTER_S
 from roadload_service.jobs.models import Job, JobKind, JobStatus
 from roadload_service.settings import Settings
+from tests.asyncio_support import run_coroutine
+from tests.e2e.conftest import api_process, free_port, seeded_embedded_env, wait_api
 from tests.service.api.conftest import PASSWORD, Actor, StrictClient, assert_problem
 
 from .figures import record
@@ -313,6 +322,10 @@ def test_submit_rate_is_per_user(
     client = limited_app(submit_rate_per_minute=2)
     # Another app (another API process) on the database draws from the same bucket.
     elsewhere = limited_app(submit_rate_per_minute=2)
+    # Retry-After exact however long the requests took (a loaded machine refilled 3 s of it).
+    clock = FakeClock()
+    for each in (client, elsewhere):
+        each.app.state.limiters.submit = TokenBucket("submit", 2, clock=clock)  # type: ignore[attr-defined]
     assert_problem(client.post(CAMPAIGNS, json=NOWHERE, headers=engineer.headers), 422)
     assert_problem(elsewhere.post(CAMPAIGNS, json=NOWHERE, headers=engineer.headers), 422)
     response = client.post(CAMPAIGNS, json=NOWHERE, headers=engineer.headers)
@@ -478,3 +491,410 @@ def test_samples_and_channels_per_measurement_are_422_and_store_nothing(
     # At the limits the same recording is taken.
     exact = limited_app(max_measurement_samples=40, max_measurement_channels=2)
     assert _upload(exact, engineer, content).status_code == 201
+
+
+# -- memory: one profile, the bootstrap -------------------------------------------------------
+def test_one_long_profile_is_422_though_the_campaign_is_small(
+    limited_app: ClientFactory, settings: Settings, engineer: Actor
+) -> None:
+    # The issue's case: N = 1, L = 33 000 km passes the campaign-size rule (1 × 15 × 6.6·10⁸
+    # is under 10¹⁰) but is one profile of 6.6·10⁸ samples, 5 GB as float64.
+    client = limited_app()
+    body = {**NOWHERE, "simulations_per_situation": 1, "profile_length_km": 33_000.0}
+    assert (campaign_samples(body) or 0) <= settings.max_campaign_samples
+    problem = refused(client.post(CAMPAIGNS, json=body, headers=engineer.headers), 422)
+    assert problem["title"] == "Road profile too long"
+    assert problem["samples"] == 660_000_000 and problem["limit"] == settings.max_profile_samples
+    assert problem["setting"] == "ROADLOAD_MAX_PROFILE_SAMPLES"
+    assert "33000 km / 0.05 m = 6.6e+08 samples per profile" in problem["detail"]
+    assert "ROADLOAD_MAX_PROFILE_SAMPLES" in problem["detail"]
+    # At the limit (200 km at 0.05 m) the request goes on, to the service's 422 for the region.
+    at_limit = {**body, "profile_length_km": 200.0}
+    assert_problem(client.post(CAMPAIGNS, json=at_limit, headers=engineer.headers), 422, "region")
+
+
+def test_a_variant_is_held_to_the_profile_limit_in_force(
+    limited_app: ClientFactory, app: FastAPI, settings: Settings, engineer: Actor
+) -> None:
+    parent = _tiny_campaign(app, settings, engineer.id)
+    client = limited_app(max_profile_samples=math.ceil(200 / 0.05) - 1)
+    response = client.post(f"{CAMPAIGNS}/{parent}/variants", json={}, headers=engineer.headers)
+    assert refused(response, 422, "road profile too long")["samples"] == 4000
+
+
+def test_a_bootstrap_above_replicates_times_customers_is_422(
+    limited_app: ClientFactory, settings: Settings, engineer: Actor
+) -> None:
+    # The issue's case: 10⁵ replicates of 10⁵ customers, a plan of 80 GB of int64.
+    client = limited_app()
+    body = {**NOWHERE, "bootstrap_replicates": 100_000, "virtual_customers": 100_000}
+    problem = refused(client.post(CAMPAIGNS, json=body, headers=engineer.headers), 422)
+    assert problem["title"] == "Bootstrap too large"
+    assert problem["draws"] == 10**10 and problem["limit"] == settings.max_bootstrap_draws
+    assert problem["setting"] == "ROADLOAD_MAX_BOOTSTRAP_DRAWS"
+    assert "100000 replicates × 100000 virtual customers = 1e+10" in problem["detail"]
+    # At the limit it goes on (the region is unknown: the service's 422).
+    at_limit = {**body, "bootstrap_replicates": settings.max_bootstrap_draws // 100_000}
+    assert_problem(client.post(CAMPAIGNS, json=at_limit, headers=engineer.headers), 422, "region")
+
+
+def test_a_bootstrap_of_the_surveyed_population_is_held_to_the_limit(
+    limited_app: ClientFactory, app: FastAPI, settings: Settings, engineer: Actor
+) -> None:
+    # No virtual_customers: the campaign simulates its dataset's surveyed customers.
+    with app.state.sessionmaker() as session:
+        surveyed = surveyed_customers(session, "A")
+        assert surveyed is not None and surveyed == surveyed_customers(session, region_id=1)
+    body = {**TINY, "region": "A"}
+    del body["virtual_customers"]
+    client = limited_app(max_bootstrap_draws=20 * surveyed - 1)
+    problem = refused(client.post(CAMPAIGNS, json=body, headers=engineer.headers), 422)
+    assert problem["draws"] == 20 * surveyed
+    assert f"20 replicates × {surveyed} virtual customers" in problem["detail"]
+    # A variant: its parent's resolved population (50 customers × 20 replicates).
+    parent = _tiny_campaign(app, settings, engineer.id)
+    lowered = limited_app(max_bootstrap_draws=999)
+    response = lowered.post(f"{CAMPAIGNS}/{parent}/variants", json={}, headers=engineer.headers)
+    assert refused(response, 422, "bootstrap too large")["draws"] == 1000
+
+
+def test_the_bootstrap_holds_one_block_of_its_plan() -> None:
+    # 20 000 replicates of 1 000 customers: the whole plan is 160 MB of int64, built in the
+    # worker and again by the API for every comparison before the plan was streamed.
+    n, m, b = 4, 1000, 20_000
+    rng = np.random.default_rng(1)
+    damage = rng.lognormal(size=(n, N_SITUATIONS))
+    usage = rng.dirichlet(np.ones(N_SITUATIONS), size=m)
+    index = rng.integers(0, n, size=m)
+
+    def peak_of(replicates: int) -> int:
+        plan = streamed_bootstrap_plan(5, n, m, replicates)
+        tracemalloc.start()
+        try:
+            values = bootstrap_quantile(damage, index, usage, 1e4, 0.99, plan)
+            _, peak = tracemalloc.get_traced_memory()
+        finally:
+            tracemalloc.stop()
+        assert values.shape == (replicates,) and np.isfinite(values).all()
+        return peak
+
+    small, peak = peak_of(b // 5), peak_of(b)
+    whole_plan = b * (n + m) * 8
+    # A block's temporaries (indices, gathered damage, the quantile's copy), not the plan:
+    # five times the replicates take no more memory.
+    assert peak < 100_000_000, f"peak {peak / 1e6:.0f} MB, the whole plan {whole_plan / 1e6:.0f} MB"
+    assert peak < 1.2 * small, (peak, small)
+    record("bootstrap peak memory, 2·10⁷ resampled customers", peak / 1e6, unit="MB", combine="max")
+
+
+# -- comparisons: rate and active jobs --------------------------------------------------------
+COMPARISONS = "/api/v1/comparisons"
+NO_CAMPAIGN: dict[str, Any] = {"campaign_ids": [987654321], "reference_campaign_id": 987654321}
+"""Passes the limits, then fails in the comparison service: no such campaign (422)."""
+
+
+def test_comparisons_count_against_the_submit_rate(
+    limited_app: ClientFactory, engineer: Actor
+) -> None:
+    client = limited_app(submit_rate_per_minute=2)
+    elsewhere = limited_app(submit_rate_per_minute=2)
+    clock = FakeClock()  # Retry-After exact however long the requests took
+    for each in (client, elsewhere):
+        each.app.state.limiters.submit = TokenBucket("submit", 2, clock=clock)  # type: ignore[attr-defined]
+    assert_problem(client.post(COMPARISONS, json=NO_CAMPAIGN, headers=engineer.headers), 422)
+    assert_problem(elsewhere.post(CAMPAIGNS, json=NOWHERE, headers=engineer.headers), 422)
+    response = client.post(COMPARISONS, json=NO_CAMPAIGN, headers=engineer.headers)
+    problem = refused(response, 429, "too many job submissions")
+    assert problem["limit"] == 2 and problem["setting"] == "ROADLOAD_SUBMIT_RATE_PER_MINUTE"
+    assert retry_after(response) == 30
+    refused(elsewhere.post(CAMPAIGNS, json=NOWHERE, headers=engineer.headers), 429)
+
+
+def test_a_comparison_computing_counts_as_an_active_job(
+    limited_app: ClientFactory,
+    engine: Engine,
+    engineer: Actor,
+    other_engineer: Actor,
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    client = limited_app(max_active_jobs_per_user=2)
+    computing = client.app.state.limiters.comparisons  # type: ignore[attr-defined]
+    seen: list[int] = []
+    real = comparisons.create_comparison
+
+    def observed(*args: Any, **kwargs: Any) -> Any:
+        seen.append(computing.count(kwargs["owner_id"]))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(comparisons, "create_comparison", observed)
+    assert_problem(client.post(COMPARISONS, json=NO_CAMPAIGN, headers=engineer.headers), 422)
+    assert seen == [1] and computing.count(engineer.id) == 0  # counted while it computed
+    [job] = _add_jobs(engine, engineer.id, [JobStatus.QUEUED])
+    assert computing.try_add(engineer.id, 0, 10) is None  # another comparison of theirs
+    for path, body in ((CAMPAIGNS, NOWHERE), (COMPARISONS, NO_CAMPAIGN)):
+        response = client.post(path, json=body, headers=engineer.headers)
+        problem = refused(response, 429, "2 queued or running jobs and the limit is 2")
+        assert problem["active"] == 2 and problem["setting"] == "ROADLOAD_MAX_ACTIVE_JOBS_PER_USER"
+        assert retry_after(response) == ACTIVE_JOBS_RETRY_AFTER_S
+    assert_problem(client.post(COMPARISONS, json=NO_CAMPAIGN, headers=other_engineer.headers), 422)
+    computing.remove(engineer.id)
+    assert_problem(client.post(COMPARISONS, json=NO_CAMPAIGN, headers=engineer.headers), 422)
+    with Session(engine) as session:
+        session.execute(update(Job).where(Job.id == job).values(status="succeeded"))
+        session.commit()
+
+
+# -- request bodies: anonymous, large, concurrent ---------------------------------------------
+def test_anonymous_bodies_above_the_bound_are_413_before_they_are_read(
+    limited_app: ClientFactory, settings: Settings
+) -> None:
+    client = limited_app()
+    limit = settings.max_anonymous_body_bytes
+    big = json.dumps({"username": "x", "password": "y" * limit}).encode()
+    for path in ("/api/v1/auth/session", CAMPAIGNS, "/api/v1/measurements", "/no/such/route"):
+        response = client.post(path, content=big, headers={"Content-Type": "application/json"})
+        problem = refused(response, 413, "without credentials")
+        assert problem["limit"] == limit and problem["setting"] == ANONYMOUS_SETTING
+
+    def chunks() -> Iterator[bytes]:  # no Content-Length: counted as it arrives
+        yield b'{"username": "x", "password": "'
+        for _ in range(limit // 4096 + 1):
+            yield b"y" * 4096
+        yield b'"}'
+
+    as_json = {"Content-Type": "application/json"}
+    response = client.post("/api/v1/auth/session", content=chunks(), headers=as_json)
+    refused(response, 413, "without credentials")
+    # A small anonymous body is read and answered as before.
+    assert_problem(client.post(CAMPAIGNS, json=NOWHERE), 401)
+    form = {"username": "nobody-" + uuid.uuid4().hex[:8], "password": "wrong"}
+    assert_problem(client.post("/api/v1/auth/token", data=form), 401)
+
+
+def test_authenticated_large_bodies_keep_todays_limits(
+    limited_app: ClientFactory, engineer: Actor
+) -> None:
+    client = limited_app(large_body_bytes=1024)
+    padding = {"name": "x" * 200_000}  # 200 kB: above the anonymous and the large bounds
+    response = client.post(CAMPAIGNS, json={**NOWHERE, **padding}, headers=engineer.headers)
+    assert_problem(response, 422)  # read and validated (the name is too long), not refused
+    forged = {"Authorization": "Bearer not-a-token"}
+    refused(client.post(CAMPAIGNS, json={**NOWHERE, **padding}, headers=forged), 401)
+    refused(client.post(CAMPAIGNS, json=NOWHERE, headers=forged), 401)  # small: as before
+
+
+class _Downstream:
+    """An ASGI app that reads the body, then (for a large one) waits for ``release``."""
+
+    def __init__(self) -> None:
+        self.entered = asyncio.Event()
+        self.release = asyncio.Event()
+        self.read = 0
+
+    async def __call__(self, scope: Any, receive: Any, send: Any) -> None:
+        self.entered.set()
+        read = 0
+        while True:
+            message = await receive()
+            read += len(message.get("body", b""))
+            if not message.get("more_body"):
+                break
+        self.read += read
+        if read > 1024:
+            await self.release.wait()
+        await send({"type": "http.response.start", "status": 204, "headers": []})
+        await send({"type": "http.response.body", "body": b""})
+
+
+def _asgi_request(
+    middleware: Any, app_state: Any, headers: dict[str, str], body_size: int
+) -> Callable[[], Any]:
+    received: list[int] = []
+
+    async def receive() -> dict[str, Any]:
+        received.append(1)
+        return {"type": "http.request", "body": b"x" * body_size, "more_body": False}
+
+    sent: list[dict[str, Any]] = []
+
+    async def send(message: dict[str, Any]) -> None:
+        sent.append(message)
+
+    scope = {
+        "type": "http",
+        "method": "POST",
+        "path": "/api/v1/regions",
+        "raw_path": b"/api/v1/regions",
+        "query_string": b"",
+        "headers": [(k.lower().encode(), v.encode()) for k, v in headers.items()]
+        + [(b"content-length", str(body_size).encode())],
+        "app": app_state,
+    }
+
+    async def run() -> tuple[int, dict[str, Any], int]:
+        await middleware(scope, receive, send)
+        status = sent[0]["status"]
+        body = json.loads(b"".join(m.get("body", b"") for m in sent[1:]) or b"{}")
+        answer = {k.decode(): v.decode() for k, v in sent[0]["headers"]} | body
+        return status, answer, len(received)
+
+    return run
+
+
+def test_large_requests_are_capped_per_process_and_forged_ones_never_read(
+    app: FastAPI, settings: Settings, engineer: Actor
+) -> None:
+    limited = settings.model_copy(update={"max_concurrent_large_requests": 1})
+    state = types.SimpleNamespace(
+        state=types.SimpleNamespace(
+            settings=limited, read_sessionmaker=app.state.read_sessionmaker
+        )
+    )
+
+    async def scenario() -> None:
+        downstream = _Downstream()
+        middleware = BodyLimitMiddleware(downstream, authenticate=authenticate)
+        size = limited.large_body_bytes + 1
+        first = asyncio.ensure_future(_asgi_request(middleware, state, engineer.headers, size)())
+        await asyncio.wait_for(downstream.entered.wait(), 30)
+        # One large body is being read: the next is refused before its body is read.
+        status, answer, reads = await _asgi_request(middleware, state, engineer.headers, size)()
+        assert (status, reads) == (503, 0), answer
+        assert answer["retry-after"] == "2" and answer["limit"] == 1
+        assert answer["setting"] == "ROADLOAD_MAX_CONCURRENT_LARGE_REQUESTS"
+        refusals.append("POST (ASGI) 503 concurrent large requests")
+        # Small bodies are not held back; forged credentials on a large one: 401, unread.
+        assert (await _asgi_request(middleware, state, engineer.headers, 10)())[0] == 204
+        forged = {"Authorization": "Bearer forged"}
+        status, answer, reads = await _asgi_request(middleware, state, forged, size)()
+        assert (status, reads) == (401, 0), answer
+        refusals.append("POST (ASGI) 401 forged credentials, body unread")
+        status, answer, reads = await _asgi_request(middleware, state, {}, size)()
+        assert (status, reads) == (413, 0) and answer["setting"] == ANONYMOUS_SETTING
+        refusals.append("POST (ASGI) 413 anonymous, body unread")
+        downstream.release.set()
+        assert (await first)[0] == 204 and downstream.read >= size
+        assert middleware.large_in_flight == 0
+        # The slot is free again.
+        assert (await _asgi_request(middleware, state, engineer.headers, size)())[0] == 204
+
+    run_coroutine(scenario())
+
+
+# -- request bodies over real HTTP ------------------------------------------------------------
+HOSTILE_BODY_BYTES = 32 * 2**20
+
+
+def _rss_bytes(pid: int) -> int:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) * 1024
+    raise AssertionError(f"no VmRSS for process {pid}")
+
+
+def _hostile_post(port: int, path: str, extra_headers: str = "") -> tuple[int, float, bytes]:
+    """POST a 32 MiB JSON body over a raw socket; return status, seconds to it, the answer.
+
+    The body is sent from a thread while the answer is awaited, as a client that streams its
+    upload would; the server may answer (and drop the rest) before it is all sent.
+    """
+    head = (
+        f"POST {path} HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nContent-Type: application/json\r\n"
+        f"Content-Length: {HOSTILE_BODY_BYTES}\r\n{extra_headers}Connection: close\r\n\r\n"
+    ).encode()
+    chunk = b'{"a": "' + b"x" * (2**20 - 9) + b'"}'
+    with socket.create_connection(("127.0.0.1", port), timeout=30) as sock:
+        began = time.monotonic()
+        sock.sendall(head)
+
+        def send_body() -> None:
+            try:
+                for _ in range(HOSTILE_BODY_BYTES // len(chunk)):
+                    sock.sendall(chunk)
+            except OSError:  # the server answered and closed: the rest is not wanted
+                pass
+
+        sender = threading.Thread(target=send_body, daemon=True)
+        sender.start()
+        answer = b""
+        while b"\r\n\r\n" not in answer:
+            data = sock.recv(65536)
+            if not data:
+                break
+            answer += data
+        seconds = time.monotonic() - began
+        while True:  # the rest of the (small) problem body
+            try:
+                data = sock.recv(65536)
+            except OSError:
+                break
+            if not data:
+                break
+            answer += data
+        sender.join(timeout=30)
+    status = int(answer.split(b" ", 2)[1]) if answer.startswith(b"HTTP/1.1 ") else 0
+    return status, seconds, answer
+
+
+@pytest.mark.slow
+def test_anonymous_32_mib_bodies_are_refused_quickly_over_http_without_memory(
+    tmp_path: Path,
+) -> None:
+    # `roadload api` (one process, which is the server) on SQLite; its RSS is read from /proc.
+    env = seeded_embedded_env(tmp_path)
+    port = free_port()
+    base = f"http://127.0.0.1:{port}"
+    api = api_process(env, port, tmp_path / "api.log")
+    try:
+        wait_api(api, base)
+        # Warm up the paths a refusal takes (imports, the first database connection).
+        for _ in range(3):
+            httpx.post(f"{base}/api/v1/regions", json={}, timeout=10)
+            httpx.post(
+                f"{base}/api/v1/regions", json={}, headers={"Authorization": "Bearer x"}, timeout=10
+            )
+        before = _rss_bytes(api.process.pid)
+        cases = [
+            ("/api/v1/regions", "", 413),
+            ("/api/v1/auth/session", "", 413),
+            ("/api/v1/measurements", "", 413),
+            ("/api/v1/regions", "Authorization: Bearer forged\r\n", 401),
+            ("/api/v1/campaigns", "X-API-Key: rl_forged\r\n", 401),
+        ]
+        # Eight at once, twice over: each refused before its body is read.
+        with ThreadPoolExecutor(max_workers=8) as pool:
+            futures = [
+                pool.submit(_hostile_post, port, path, extra)
+                for _ in range(2)
+                for path, extra, _ in cases
+            ]
+            health_s = []
+            for _ in range(5):
+                began = time.monotonic()
+                assert httpx.get(f"{base}/healthz", timeout=5).status_code == 200
+                health_s.append(time.monotonic() - began)
+            answers = [future.result(timeout=120) for future in futures]
+        after = _rss_bytes(api.process.pid)
+        for (path, _, expected), (status, seconds, answer) in zip(
+            cases * 2, answers, strict=True
+        ):
+            assert status == expected, (path, answer[:500])
+            assert b"application/problem+json" in answer, answer[:500]
+            assert seconds < 5.0, (path, seconds)
+            if expected == 413:
+                assert ANONYMOUS_SETTING.encode() in answer
+            refusals.append(f"POST {path} {status} (32 MiB body over HTTP)")
+        growth_mb = (after - before) / 2**20
+        slowest_ms = 1000 * max(seconds for _, seconds, _ in answers)
+        print(
+            f"10 hostile 32 MiB bodies: API RSS {before / 2**20:.0f} -> {after / 2**20:.0f} MB, "
+            f"slowest refusal {slowest_ms:.0f} ms, /healthz at worst "
+            f"{1000 * max(health_s):.0f} ms"
+        )
+        record("anonymous 32 MiB bodies: API memory growth", growth_mb, unit="MB", combine="max")
+        record("anonymous 32 MiB bodies: slowest refusal", slowest_ms, unit="ms", combine="max")
+        assert growth_mb < 20, f"the API grew by {growth_mb:.0f} MB"
+        assert max(health_s) < 1.0
+        assert api.running(), api.tail()
+    finally:
+        api.stop()

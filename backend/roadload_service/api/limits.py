@@ -1,13 +1,22 @@
-"""Resource limits checked by the views: request rates, active jobs, campaign size.
+"""Request rates checked by the views (token buckets), and the HTTP layer's 429 problem.
 
-The limits are read from `roadload_service.settings.Settings` (``ROADLOAD_*`` variables) and
-each refusal is a problem+json response naming the limit:
+The domain's own limits build on it: active jobs per user in `roadload_service.jobs.limits`,
+the sizes of a campaign and its comparisons in `roadload_service.campaigns.limits` (this layer
+imports no domain package).
+
+All the limits are read from `roadload_service.settings.Settings` (``ROADLOAD_*`` variables)
+and each refusal is a problem+json response naming the limit:
 
 * sign-in attempts per client address and per user name, and job submissions per user, as
   token buckets: 429 with ``Retry-After``;
-* queued or running jobs per user: 429 with ``Retry-After``;
+* queued or running jobs per user (`roadload_service.jobs.limits`): 429 with ``Retry-After``;
 * the simulated road samples of a campaign (customers × situations × profile length ÷ spatial
-  step): 422 with the computed figure and the limit.
+  step), of one of its profiles (profile length ÷ spatial step) and the size of its bootstrap
+  (replicates × virtual customers), in `roadload_service.campaigns.limits`: 422 with the
+  computed figure, the limit and its setting;
+* comparisons, computed synchronously by the API, count against the submission rate and,
+  while they compute, as one active job each (`roadload_service.campaigns.limits.comparison_slot`
+  with this module's `ComputingComparisons`).
 
 The upload size (413) and page size (422) limits live where those bodies and queries are
 read: `roadload_service.measurements.views` and `roadload_service.api.deps.page_params`.
@@ -25,27 +34,24 @@ from __future__ import annotations
 
 import hashlib
 import math
+import threading
 import time
 import unicodedata
-from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from datetime import UTC, datetime, timedelta
 from typing import Any
 
 from fastapi import FastAPI, Request
-from sqlalchemy import delete, func, select, update
+from sqlalchemy import select, update
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.orm import Session
 
-from roadload import N_SITUATIONS, CampaignSettings
 from roadload_service.api.errors import ProblemError
 from roadload_service.api.models import RateBucket
-from roadload_service.jobs.models import Job, JobStatus
+from roadload_service.db import delete_older_than
 from roadload_service.settings import Settings
-
-ACTIVE_JOBS_RETRY_AFTER_S = 30
-"""``Retry-After`` of a refusal for too many active jobs: how long a job takes to finish is not
-known at submission, so clients are told to come back after a typical chunk's time."""
 
 FULL_AFTER = timedelta(minutes=1)
 """A bucket untouched this long is full again whatever its rate (it holds a minute's tokens and
@@ -54,9 +60,6 @@ refills a minute's worth a minute): its row says nothing a missing row would not
 
 MAX_KEY_LENGTH = 128
 """Width of ``rate_buckets.key``; longer keys are stored as their SHA-256."""
-
-_ACTIVE = (JobStatus.QUEUED.value, JobStatus.RUNNING.value)
-
 
 def _row_key(key: str) -> str:
     if len(key) <= MAX_KEY_LENGTH:
@@ -181,20 +184,59 @@ def purge_idle_buckets(session: Session, now: datetime | None = None) -> int:
     with every address and user name ever seen. The caller commits.
     """
     cutoff = (now if now is not None else datetime.now(UTC)) - FULL_AFTER
-    result = session.execute(
-        delete(RateBucket)
-        .where(RateBucket.updated_at < cutoff)
-        .execution_options(synchronize_session=False)
-    )
-    return int(getattr(result, "rowcount", 0) or 0)
+    return delete_older_than(session, RateBucket.updated_at, cutoff)
+
+
+class ComputingComparisons:
+    """Comparisons this API process is computing now, per user (thread-safe).
+
+    A comparison is computed in the request and stored when done, so no job row says it is
+    running; while it computes it counts as one of its owner's active jobs
+    (`roadload_service.campaigns.limits.comparison_slot`). The count is this process's: with
+    several API processes a user's comparisons computing in the others are not seen (each
+    process still holds them to the limit, and every comparison takes a token of the shared
+    submission bucket).
+    """
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._by_user: Counter[int] = Counter()
+
+    def count(self, user_id: int) -> int:
+        """Return how many comparisons of ``user_id`` are computing in this process."""
+        with self._lock:
+            return self._by_user[user_id]
+
+    def try_add(self, user_id: int, others: int, limit: int) -> int | None:
+        """Count one more for ``user_id`` unless ``others`` + theirs reach ``limit``.
+
+        Returns None when added; otherwise the active total that refused it.
+        """
+        with self._lock:
+            active = others + self._by_user[user_id]
+            if active >= limit:
+                return active
+            self._by_user[user_id] += 1
+            return None
+
+    def remove(self, user_id: int) -> None:
+        """Count one fewer for ``user_id``."""
+        with self._lock:
+            self._by_user[user_id] -= 1
+            if self._by_user[user_id] <= 0:
+                del self._by_user[user_id]
 
 
 @dataclass
 class Limiters:
-    """The rate limiters of one app (``app.state.limiters``); their state is in the database."""
+    """The limiters of one app (``app.state.limiters``).
+
+    The buckets' state is in the database; `ComputingComparisons` is this process's.
+    """
 
     login: TokenBucket
     submit: TokenBucket
+    comparisons: ComputingComparisons = field(default_factory=ComputingComparisons)
 
 
 def install_limits(app: FastAPI, settings: Settings) -> None:
@@ -205,12 +247,14 @@ def install_limits(app: FastAPI, settings: Settings) -> None:
     )
 
 
-def _limiters(request: Request) -> Limiters:
+def limiters(request: Request) -> Limiters:
+    """Return the app's limiters (`install_limits`)."""
     limiters: Limiters = request.app.state.limiters
     return limiters
 
 
-def _too_many(detail: str, retry_after_s: float, **extra: Any) -> ProblemError:
+def too_many(detail: str, retry_after_s: float, **extra: Any) -> ProblemError:
+    """Return a 429 problem with ``Retry-After`` (whole seconds, at least 1) and ``extra``."""
     seconds = max(1, math.ceil(retry_after_s))
     return ProblemError(
         429,
@@ -222,7 +266,13 @@ def _too_many(detail: str, retry_after_s: float, **extra: Any) -> ProblemError:
 
 
 def client_address(request: Request) -> str:
-    """Return the client's address (the proxy's view of it when uvicorn trusts the proxy)."""
+    """Return the client's address: the connection's peer, unless the peer is a named proxy.
+
+    ``request.client`` is the peer; uvicorn replaces it with the ``X-Forwarded-For`` client
+    only when the peer is one of the proxies named by ``--forwarded-allow-ips`` (`roadload
+    api`, `roadload serve`; none by default, `roadload_cli.service_commands.proxy_options`),
+    so a client cannot choose the address its sign-in attempts count against.
+    """
     return request.client.host if request.client is not None else "unknown"
 
 
@@ -271,19 +321,19 @@ def check_login_rate(session: Session, request: Request, username: str) -> None:
         429 with ``Retry-After`` when the address or the user name exceeded
         ``login_rate_per_minute``.
     """
-    limiter = _limiters(request).login
+    limiter = limiters(request).login
     address = client_address(request)
     ip_key, user_key = f"ip:{address}", username_key(username)
     refused = limiter.take(session, ip_key, user_key)
     if not refused:
         return
     if ip_key in refused:
-        raise _too_many(
+        raise too_many(
             f"too many sign-in attempts from {address}: the limit is {limiter.per_minute} a minute",
             max(refused.values()),
             limit=limiter.per_minute,
         )
-    raise _too_many(
+    raise too_many(
         "too many sign-in attempts for this user name, from any address: the limit is "
         f"{limiter.per_minute} a minute per user name",
         refused[user_key],
@@ -310,7 +360,7 @@ def check_submit_rate(request: Request, user_id: int, session: Session | None = 
     ProblemError
         429 with ``Retry-After`` when the user exceeded ``submit_rate_per_minute``.
     """
-    limiter = _limiters(request).submit
+    limiter = limiters(request).submit
     if limiter.per_minute <= 0:
         return
     key = f"user:{user_id}"
@@ -320,124 +370,11 @@ def check_submit_rate(request: Request, user_id: int, session: Session | None = 
         with request.app.state.sessionmaker() as own:
             refused = limiter.take(own, key)
     if refused:
-        raise _too_many(
-            f"too many job submissions: the limit is {limiter.per_minute} a minute per user",
+        raise too_many(
+            f"too many job submissions: the limit is {limiter.per_minute} a minute per user "
+            "(ROADLOAD_SUBMIT_RATE_PER_MINUTE; campaigns, variants, estimations and comparisons "
+            "count)",
             refused[key],
             limit=limiter.per_minute,
+            setting="ROADLOAD_SUBMIT_RATE_PER_MINUTE",
         )
-
-
-def active_jobs(session: Session, user_id: int) -> int:
-    """Return how many of ``user_id``'s jobs are queued or running."""
-    query = select(func.count()).select_from(Job)
-    count = session.scalar(query.where(Job.owner_id == user_id, Job.status.in_(_ACTIVE)))
-    return int(count or 0)
-
-
-def check_active_jobs(session: Session, settings: Settings, user_id: int) -> None:
-    """Refuse a new job while the user has ``max_active_jobs_per_user`` queued or running.
-
-    Raises
-    ------
-    ProblemError
-        429 with ``Retry-After`` (`ACTIVE_JOBS_RETRY_AFTER_S`).
-    """
-    limit = settings.max_active_jobs_per_user
-    active = active_jobs(session, user_id)
-    if active >= limit:
-        raise _too_many(
-            f"you have {active} queued or running jobs and the limit is {limit}: wait for one "
-            "to finish or cancel one",
-            ACTIVE_JOBS_RETRY_AFTER_S,
-            limit=limit,
-            active=active,
-        )
-
-
-def campaign_samples(settings_overrides: Mapping[str, Any]) -> int | None:
-    """Return the road samples a campaign simulates: N × situations × L / Δx.
-
-    Parameters
-    ----------
-    settings_overrides : mapping
-        Campaign settings by canonical name, as submitted; the others take their defaults.
-
-    Returns
-    -------
-    int or None
-        None when the settings are invalid: the campaign service reports those with the
-        library's own message.
-
-    Notes
-    -----
-    Each of the N simulated customers drives all situations on a profile of length L sampled
-    every Δx, and the quarter car and the rainflow count visit every sample, so the workers'
-    time is proportional to this figure. The population's size M adds a cost proportional to
-    M × situations only (and is capped on its own by ``max_virtual_customers``).
-    """
-    try:
-        resolved = CampaignSettings.from_dict(dict(settings_overrides))
-    except (ValueError, TypeError):
-        return None
-    n = resolved.simulations_per_situation
-    length_m = resolved.profile_length_km * 1000.0
-    step_m = resolved.spatial_step_m
-    if not (step_m > 0 and math.isfinite(length_m) and length_m > 0):
-        return None
-    return math.ceil(n * N_SITUATIONS * (length_m / step_m))
-
-
-def check_campaign_size(settings: Settings, settings_overrides: Mapping[str, Any]) -> None:
-    """Refuse a campaign whose `campaign_samples` exceed ``max_campaign_samples``.
-
-    Raises
-    ------
-    ProblemError
-        422 whose detail gives the computed size, how it was computed and the limit.
-    """
-    samples = campaign_samples(settings_overrides)
-    limit = settings.max_campaign_samples
-    if samples is None or samples <= limit:
-        return
-    resolved = CampaignSettings.from_dict(dict(settings_overrides))
-    raise ProblemError(
-        422,
-        f"campaign too large: {resolved.simulations_per_situation} simulated customers × "
-        f"{N_SITUATIONS} situations × {resolved.profile_length_km:g} km / "
-        f"{resolved.spatial_step_m:g} m = {samples:.3g} road samples, above the limit of "
-        f"{limit:.3g} on this service",
-        title="Campaign too large",
-        samples=samples,
-        limit=limit,
-    )
-
-
-def check_submission(
-    request: Request,
-    session: Session,
-    settings: Settings,
-    user_id: int,
-    settings_overrides: Mapping[str, Any],
-) -> None:
-    """Run the checks of a job submission: size, rate, then active jobs.
-
-    An invalid request is refused before it takes a token from the user's bucket.
-
-    The read transaction of the count is ended before returning, so the service's writes
-    start a transaction of their own (a read snapshot held into a write is what SQLite refuses
-    when a worker committed in between).
-
-    Raises
-    ------
-    ProblemError
-        429 (rate, active jobs) or 422 (size).
-    """
-    check_campaign_size(settings, settings_overrides)
-    # End any read of the view's (e.g. the parent campaign of a variant; nothing is pending):
-    # the bucket's take is a write transaction of its own.
-    session.commit()
-    check_submit_rate(request, user_id, session)
-    try:
-        check_active_jobs(session, settings, user_id)
-    finally:
-        session.commit()

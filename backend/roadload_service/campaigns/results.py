@@ -13,6 +13,7 @@ import io
 import json
 import logging
 import shutil
+from collections.abc import Iterator
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -26,23 +27,23 @@ from roadload import (
     SITUATIONS,
     CampaignResult,
     CampaignSettings,
+    iter_opencrg,
+    iter_profile_csv,
     regenerate_road,
-    write_opencrg,
-    write_profile_csv,
 )
+from roadload_service.campaigns import references
 from roadload_service.campaigns.models import Campaign
 from roadload_service.campaigns.service import (
     CampaignInputError,
     CampaignNotFoundError,
     CampaignStateError,
-    campaign_status,
-    campaign_statuses,
 )
+from roadload_service.campaigns.status import campaign_status, campaign_statuses
 from roadload_service.campaigns.storage import campaign_dir
 from roadload_service.datasets.models import DatasetVersion, Region
 from roadload_service.datasets.service import load_version
 from roadload_service.jobs import service as jobs
-from roadload_service.jobs.models import Job
+from roadload_service.jobs.models import Job, JobStatus
 from roadload_service.settings import Settings
 
 log = logging.getLogger(__name__)
@@ -140,15 +141,16 @@ def list_campaigns(
 def delete_campaign(session: Session, settings: Settings, campaign_id: int) -> None:
     """Delete a finished campaign, its job, chunks, tasks and files.
 
-    Comparisons that take it as their reference go with it (``ON DELETE CASCADE``); variants
-    keep their results and lose their parent link.
+    The owner's comparisons that take it as their reference go with it (``ON DELETE
+    CASCADE``); variants keep their results and lose their parent link.
 
     Raises
     ------
     CampaignNotFoundError
         No such campaign.
     CampaignStateError
-        It is queued or running: its workers would write into a campaign that is gone.
+        It is queued or running: its workers would write into a campaign that is gone; or
+        another user's comparison uses it (`references.deletion_refusal` names them).
     """
     campaign = get_campaign(session, campaign_id)
     job = session.get(Job, campaign.job_id) if campaign.job_id is not None else None
@@ -156,6 +158,9 @@ def delete_campaign(session: Session, settings: Settings, campaign_id: int) -> N
         raise CampaignStateError(
             f"campaign {campaign_id} is {job.status}; cancel it before deleting it"
         )
+    refusal = references.deletion_refusal(session, campaign)
+    if refusal is not None:
+        raise CampaignStateError(refusal)
     session.delete(campaign)
     session.flush()
     if job is not None:
@@ -345,11 +350,16 @@ def rank_simulations(
 
 @dataclass(frozen=True)
 class RoadFile:
-    """A regenerated road profile as a downloadable file."""
+    """A regenerated road profile as a downloadable file.
+
+    ``chunks`` makes the file's text as it is iterated (`roadload.iter_profile_csv`,
+    `roadload.iter_opencrg`): a long profile is sent a chunk at a time, never held whole as
+    text. Only the heights array is in memory, bounded by ``max_profile_samples``.
+    """
 
     filename: str
     media_type: str
-    content: str
+    chunks: Iterator[str]
     s0_m3: float
     theta: float
     speed_kmh: float
@@ -364,15 +374,30 @@ def road_file(
     (`roadload.regenerate_road`), so it is the very profile the campaign simulated; nothing
     is stored.
 
+    Only a succeeded campaign's roads are served: they are the drill-down of its result
+    (`rank_simulations`, which needs the result too), and a cancelled or failed campaign may
+    never have driven the one asked for. (The view refuses, before calling this, a campaign
+    whose profiles are longer than ``max_profile_samples``: submitted before that limit, or
+    above a lowered one.)
+
     Raises
     ------
     CampaignNotFoundError
         ``s`` or ``j`` out of range (there is no such profile).
     CampaignInputError
         Unknown format.
+    CampaignStateError
+        The campaign has not succeeded.
     """
     if fmt not in ROAD_FORMATS:
         raise CampaignInputError(f"format must be one of {', '.join(ROAD_FORMATS)}")
+    job = session.get(Job, campaign.job_id) if campaign.job_id is not None else None
+    if job is None or job.status != JobStatus.SUCCEEDED.value or campaign.result_path is None:
+        status = job.status if job is not None else "unknown"
+        raise CampaignStateError(
+            f"campaign {campaign.id} is {status}; its roads can be downloaded once it has "
+            "succeeded (they are the drill-down of its result)"
+        )
     config = CampaignSettings.from_dict(campaign.settings)
     n = config.simulations_per_situation
     if not 0 <= s < n:
@@ -385,15 +410,14 @@ def road_file(
     dataset = load_version(version, settings.data_dir)
     s0, theta, speed, profile = regenerate_road(dataset, config, int(campaign.seed), s, j)
     sit = SITUATIONS[j]
-    out = io.StringIO()
     stem = f"campaign{campaign.id}_s{s}_j{j}_{sit.road_type}"
     if fmt == "csv":
-        write_profile_csv(out, profile.heights, profile.spatial_step_m)
-        return RoadFile(f"{stem}.csv", "text/csv", out.getvalue(), s0, theta, speed)
+        chunks = iter_profile_csv(profile.heights, profile.spatial_step_m)
+        return RoadFile(f"{stem}.csv", "text/csv", chunks, s0, theta, speed)
     comment = (
         f"roadload campaign {campaign.id}, simulated customer {s}, situation {j} "
         f"({sit.road_type}, payload {sit.payload}): S0 {s0:.6g} m3, theta {theta:.6g}, "
         f"speed {speed:.6g} km/h, seed {int(campaign.seed)}"
     )
-    write_opencrg(out, profile.heights, profile.spatial_step_m, comment=comment)
-    return RoadFile(f"{stem}.crg", "text/plain", out.getvalue(), s0, theta, speed)
+    chunks = iter_opencrg(profile.heights, profile.spatial_step_m, comment=comment)
+    return RoadFile(f"{stem}.crg", "text/plain", chunks, s0, theta, speed)

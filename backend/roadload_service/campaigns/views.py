@@ -10,8 +10,8 @@ from __future__ import annotations
 import asyncio
 import json
 import time
-from collections.abc import AsyncIterator, Iterator
-from contextlib import contextmanager
+from collections.abc import AsyncIterator
+from contextlib import AbstractContextManager
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Query, Request, Response
@@ -19,20 +19,18 @@ from fastapi.responses import StreamingResponse
 from sqlalchemy.orm import Session
 from starlette.concurrency import run_in_threadpool
 
-from roadload_service.api.deps import (
-    PageDep,
-    Reader,
-    SessionDep,
-    SettingsDep,
-    Writer,
-    owned_or_admin,
-    paginated,
-)
+from roadload_service.api.deps import PageDep, SessionDep, SettingsDep, paginated
 from roadload_service.api.errors import ProblemError
-from roadload_service.api.idempotency import IdempotencyDep
-from roadload_service.api.limits import check_submission
 from roadload_service.api.text import NulFreeStr
+from roadload_service.auth.deps import IdempotencyDep, Reader, Writer, owned_or_admin
+from roadload_service.auth.streams import guarded, open_stream
 from roadload_service.campaigns import comparisons, plots, results, service
+from roadload_service.campaigns.limits import (
+    check_profile_size,
+    check_submission,
+    comparison_slot,
+    surveyed_customers,
+)
 from roadload_service.campaigns.schemas import (
     CampaignCreate,
     CampaignList,
@@ -44,7 +42,9 @@ from roadload_service.campaigns.schemas import (
     SimulationList,
     VariantCreate,
 )
+from roadload_service.campaigns.status import campaign_status
 from roadload_service.jobs import service as jobs
+from roadload_service.jobs.http import accepted, service_errors
 from roadload_service.jobs.models import JobStatus
 
 router = APIRouter(tags=["campaigns"])
@@ -62,17 +62,14 @@ EVENT_MAX_LIFETIME_S = 3600.0
 """Longest a stream stays open; an EventSource reconnects by itself if the job still runs."""
 
 
-@contextmanager
-def _service_errors(not_found: int = 404) -> Iterator[None]:
+def _service_errors(not_found: int = 404) -> AbstractContextManager[None]:
     """Map the service's errors to problems (``not_found`` lets body references be 422)."""
-    try:
-        yield
-    except service.CampaignNotFoundError as exc:
-        raise ProblemError(not_found, str(exc)) from None
-    except service.CampaignInputError as exc:
-        raise ProblemError(422, str(exc), title="Invalid campaign input") from None
-    except jobs.JobStateError as exc:  # CampaignStateError included
-        raise ProblemError(409, str(exc)) from None
+    return service_errors(
+        service.CampaignNotFoundError,
+        service.CampaignInputError,
+        "Invalid campaign input",
+        not_found_status=not_found,
+    )
 
 
 def _location(request: Request, name: str, **params: int) -> str:
@@ -103,7 +100,9 @@ def create_campaign(
 ) -> Response:
     """Validate, store and enqueue a campaign; 202 with its status and ``Location``."""
     overrides = body.settings_overrides()
-    check_submission(request, session, settings, principal.user.id, overrides)
+    # The population a campaign naming no virtual_customers simulates: its dataset's survey.
+    customers = surveyed_customers(session, body.region, body.region_id, body.dataset_version_id)
+    check_submission(request, session, settings, principal.user.id, overrides, customers)
     # A region, version or vehicle named in the body that does not exist is a bad request
     # body (422), not a missing resource at this URL.
     with _service_errors(not_found=422):
@@ -122,7 +121,7 @@ def create_campaign(
             name=body.name,
         )
     out = _out(session, campaign.id)
-    return idem.respond(202, out, _location(request, "get_campaign", campaign_id=campaign.id))
+    return accepted(idem, request, out, "get_campaign", campaign_id=campaign.id)
 
 
 @router.get("/campaigns", response_model=CampaignList, summary="List campaigns, newest first.")
@@ -220,7 +219,7 @@ def create_variant(
             name=body.name,
         )
     out = _out(session, campaign.id)
-    return idem.respond(202, out, _location(request, "get_campaign", campaign_id=campaign.id))
+    return accepted(idem, request, out, "get_campaign", campaign_id=campaign.id)
 
 
 def _sse(event: str, data: dict[str, Any], event_id: int) -> bytes:
@@ -247,7 +246,10 @@ async def campaign_events(
 
     Each event's data is the campaign's status as ``GET /campaigns/{id}`` reports it (status,
     progress, eta_s, error, chunks). The stream ends with an ``end`` event after a terminal
-    status, or a ``timeout`` event after ``max_seconds``.
+    status, or a ``timeout`` event after ``max_seconds``. The caller's credentials are
+    checked again every few seconds (``ROADLOAD_EVENT_STREAM_RECHECK_S``): once signed out,
+    revoked, expired or disabled, the stream ends with an ``unauthorized`` event. A user has
+    at most ``ROADLOAD_MAX_EVENT_STREAMS_PER_USER`` streams open (429 beyond).
     """
     # The request's session (the one that authenticated the caller) would otherwise keep its
     # pooled connection, and on SQLite an open read snapshot, for the stream's whole life:
@@ -257,11 +259,12 @@ async def campaign_events(
 
     def read() -> dict[str, Any]:
         with factory() as session, _service_errors():
-            status = service.campaign_status(session, campaign_id)
+            status = campaign_status(session, campaign_id)
         keys = ("status", "progress", "eta_s", "error", "chunks_done", "chunks_total")
         return {"campaign_id": campaign_id} | {k: status[k] for k in keys}
 
     first = await run_in_threadpool(read)  # a missing campaign is a 404 before streaming
+    guard = await open_stream(request, principal)  # 429 beyond the user's open streams
 
     async def stream() -> AsyncIterator[bytes]:
         started = last_sent = time.monotonic()
@@ -297,7 +300,7 @@ async def campaign_events(
                 return
 
     return StreamingResponse(
-        stream(),
+        guarded(guard, stream()),
         media_type="text/event-stream",
         # no-transform and X-Accel-Buffering: proxies must pass events on as they come.
         headers={"Cache-Control": "no-cache, no-transform", "X-Accel-Buffering": "no"},
@@ -319,12 +322,12 @@ def get_results(
     return Response(content, media_type="application/json")
 
 
+def _disposition(filename: str) -> dict[str, str]:
+    return {"Content-Disposition": f'attachment; filename="{filename}"'}
+
+
 def _attachment(content: str, filename: str, media_type: str) -> Response:
-    return Response(
-        content,
-        media_type=media_type,
-        headers={"Content-Disposition": f'attachment; filename="{filename}"'},
-    )
+    return Response(content, media_type=media_type, headers=_disposition(filename))
 
 
 @router.get(
@@ -387,20 +390,32 @@ def list_simulations(
 def _road(
     campaign_id: int, s: int, j: int, fmt: str, session: SessionDep, settings: SettingsDep
 ) -> Response:
+    """Regenerate a road (in this worker thread) and stream its file.
+
+    The profile is regenerated before the response starts, so a bad index or state is a
+    problem, not a truncated file; its text is made a chunk at a time as the client reads
+    (a sync iterator: Starlette takes each chunk in a worker thread, off the event loop).
+    Only the heights array is held, bounded by ``max_profile_samples`` (checked first, as a
+    campaign may predate the limit).
+    """
     with _service_errors():
         campaign = results.get_campaign(session, campaign_id)
+        check_profile_size(settings, campaign.settings)
         road = results.road_file(session, settings, campaign, s, j, fmt)
-    response = _attachment(road.content, road.filename, road.media_type)
-    # The draws behind the file, so a client can check it is the profile it drilled into.
-    response.headers["X-Roadload-S0-m3"] = repr(road.s0_m3)
-    response.headers["X-Roadload-Theta"] = repr(road.theta)
-    response.headers["X-Roadload-Speed-kmh"] = repr(road.speed_kmh)
-    return response
+    headers = _disposition(road.filename) | {
+        # The draws behind the file, so a client can check it is the profile it drilled into.
+        "X-Roadload-S0-m3": repr(road.s0_m3),
+        "X-Roadload-Theta": repr(road.theta),
+        "X-Roadload-Speed-kmh": repr(road.speed_kmh),
+    }
+    body = (chunk.encode() for chunk in road.chunks)
+    return StreamingResponse(body, media_type=road.media_type, headers=headers)
 
 
 @router.get(
     "/campaigns/{campaign_id}/simulations/{s}/situations/{j}/road.csv",
-    summary="The road simulated customer s drove in situation j, regenerated, as CSV.",
+    summary="The road simulated customer s drove in situation j, regenerated, as CSV "
+    "(409 unless the campaign succeeded).",
     responses={200: {"content": {"text/csv": {}}}},
 )
 def get_road_csv(
@@ -412,7 +427,8 @@ def get_road_csv(
 
 @router.get(
     "/campaigns/{campaign_id}/simulations/{s}/situations/{j}/road.crg",
-    summary="The road simulated customer s drove in situation j, regenerated, as OpenCRG.",
+    summary="The road simulated customer s drove in situation j, regenerated, as OpenCRG "
+    "(409 unless the campaign succeeded).",
     responses={200: {"content": {"text/plain": {}}}},
 )
 def get_road_crg(
@@ -503,8 +519,15 @@ def create_comparison(
     idem: IdempotencyDep,
     request: Request,
 ) -> Response:
-    """Compare succeeded campaigns and store the result; 409 if one has not succeeded."""
-    with _service_errors(not_found=422):
+    """Compare succeeded campaigns and store the result; 409 if one has not succeeded.
+
+    Computed here, synchronously: it counts against the user's submission rate and, while
+    it computes, as one of their active jobs (429 above either limit).
+    """
+    with (
+        comparison_slot(request, session, settings, principal.user.id),
+        _service_errors(not_found=422),
+    ):
         row = comparisons.create_comparison(
             session,
             settings,
