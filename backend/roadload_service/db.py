@@ -9,17 +9,28 @@ from __future__ import annotations
 import sqlite3
 import time
 from collections.abc import Callable, Iterable
+from contextlib import AbstractContextManager
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, ClassVar, TypeVar
 
-from sqlalchemy import JSON, DateTime, Double, Engine, MetaData, create_engine, event
+from sqlalchemy import (
+    JSON,
+    DateTime,
+    Double,
+    Engine,
+    MetaData,
+    create_engine,
+    delete,
+    event,
+)
 from sqlalchemy.engine import URL, Dialect, make_url
 from sqlalchemy.exc import OperationalError
 from sqlalchemy.orm import DeclarativeBase, Session, sessionmaker
 from sqlalchemy.pool import ConnectionPoolEntry
 from sqlalchemy.types import TypeDecorator
 
+from roadload_service.filemodes import create_private, private_dir
 from roadload_service.settings import Settings
 
 # Deterministic constraint names: Alembic's SQLite batch mode recreates tables and must be able to
@@ -80,6 +91,18 @@ class Base(DeclarativeBase):
     }
 
 
+def delete_older_than(session: Session, column: Any, cutoff: datetime) -> int:
+    """Delete the rows of ``column``'s table whose ``column`` is before ``cutoff``; how many.
+
+    The sweeper's purges (idempotency keys, rate buckets, revocations, stream leases) are
+    this one bulk DELETE, without loading the rows; the caller commits.
+    """
+    result = session.execute(
+        delete(column.table).where(column < cutoff).execution_options(synchronize_session=False)
+    )
+    return int(getattr(result, "rowcount", 0) or 0)
+
+
 def one_of(column: str, values: Iterable[str]) -> str:
     """Return the SQL of a CHECK that ``column`` takes one of ``values``.
 
@@ -133,7 +156,9 @@ def create_db_engine(settings: Settings, **kwargs: Any) -> Engine:
         kwargs.setdefault("pool_timeout", settings.database_pool_timeout_s)
     if _is_sqlite(url):
         if not in_memory and url.database:
-            Path(url.database).parent.mkdir(parents=True, exist_ok=True)
+            # Private before SQLite opens it: it holds password and API-key hashes (its -wal
+            # and -shm files get the database's mode).
+            create_private(private_dir(Path(url.database).parent) / Path(url.database).name)
         engine = create_engine(url, **kwargs)
         timeout = int(settings.sqlite_busy_timeout_ms)
 
@@ -185,12 +210,17 @@ _T = TypeVar("_T")
 
 
 def run_transaction(
-    factory: sessionmaker[Session], work: Callable[[Session], _T], *, tries: int = 30
+    factory: Callable[[], AbstractContextManager[Session]],
+    work: Callable[[Session], _T],
+    *,
+    tries: int = 30,
 ) -> _T:
     """Run ``work`` in a new session and commit, retrying the whole unit when the database is busy.
 
     For the workers' short units of work. A busy SQLite database (past its busy timeout) or a
     PostgreSQL deadlock is transient: the unit runs again, with a backoff of at most 0.5 s.
+    ``factory`` is a sessionmaker, or ``lambda: contextlib.nullcontext(session)`` to run the
+    unit in a request's own session (rolled back, not closed, between tries).
     """
     for attempt in range(tries):
         with factory() as session:

@@ -9,7 +9,8 @@ committed right now (or an upload still streaming) is never touched. The workers
 runs it; ``roadload db sweep`` runs it once.
 
 Each run also deletes rows that have outlived their use: revocations of tokens that have expired
-anyway, and rate-limit buckets that are full again (`purge_expired_rows`).
+anyway, rate-limit buckets that are full again, idempotency keys past their retention and the
+expired leases of event streams (`purge_expired_rows`).
 """
 
 from __future__ import annotations
@@ -22,8 +23,10 @@ from pathlib import Path
 from sqlalchemy import select
 from sqlalchemy.orm import Session, sessionmaker
 
+from roadload_service.api.idempotency import purge_expired_keys
 from roadload_service.api.limits import purge_idle_buckets
 from roadload_service.auth.service import purge_expired_revocations
+from roadload_service.auth.streams import purge_expired_streams
 from roadload_service.campaigns.models import Campaign, CampaignChunk
 from roadload_service.campaigns.storage import CAMPAIGN_DIR
 from roadload_service.db import run_transaction
@@ -58,18 +61,21 @@ def _remove(path: Path) -> int:
 
 
 def purge_expired_rows(session_factory: sessionmaker[Session]) -> dict[str, int]:
-    """Delete expired token revocations and idle rate buckets, in one short transaction.
+    """Delete expired revocations, idle rate buckets and old idempotency keys, in one transaction.
 
     Returns
     -------
     dict
-        Rows deleted: ``revocations``, ``rate_buckets``.
+        Rows deleted: ``revocations``, ``rate_buckets``, ``idempotency_keys``,
+        ``event_streams`` (leases of streams whose API process died).
     """
 
     def purge(session: Session) -> dict[str, int]:
         return {
             "revocations": purge_expired_revocations(session),
             "rate_buckets": purge_idle_buckets(session),
+            "idempotency_keys": purge_expired_keys(session),
+            "event_streams": purge_expired_streams(session),
         }
 
     return run_transaction(session_factory, purge)

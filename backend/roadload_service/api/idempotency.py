@@ -3,7 +3,8 @@
 A client that does not know whether its POST arrived (timeout, dropped connection) sends it
 again with the same key. Same key, same user, same route and same body: the stored status,
 body and ``Location`` are replayed. Same key with a different body: 422. Same key while the
-first request is still running: 409. Keys are kept for `KEY_TTL`.
+first request is still running: 409. Keys are kept for `KEY_TTL`, then purged by the
+sweeper (`purge_expired_keys`).
 
 Views opt in with ``idem: IdempotencyDep`` and return ``idem.respond(status, body, location)``.
 The key row is written in its own transaction before the view runs (so concurrent retries see
@@ -16,10 +17,11 @@ from __future__ import annotations
 
 import hashlib
 from collections.abc import AsyncIterator, Iterator
+from contextlib import asynccontextmanager, contextmanager
 from datetime import UTC, datetime, timedelta
-from typing import Annotated, Any
+from typing import Any
 
-from fastapi import Depends, FastAPI, Request
+from fastapi import FastAPI, Request
 from fastapi.encoders import jsonable_encoder
 from fastapi.responses import JSONResponse, Response
 from sqlalchemy import delete, select
@@ -27,9 +29,9 @@ from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 from starlette.concurrency import run_in_threadpool
 
-from roadload_service.api.deps import CurrentUser, Principal, SessionDep
 from roadload_service.api.errors import ProblemError
 from roadload_service.api.models import IdempotencyKey
+from roadload_service.db import delete_older_than
 
 HEADER = "Idempotency-Key"
 KEY_TTL = timedelta(hours=24)
@@ -198,6 +200,17 @@ class Idempotency:
         self._row_id = None
 
 
+def purge_expired_keys(session: Session, now: datetime | None = None) -> int:
+    """Delete the keys older than `KEY_TTL`; return how many.
+
+    Such a key is never replayed again (`Idempotency.begin` treats it as new), so deleting it
+    changes no answer; it keeps the table, which holds whole response bodies, from growing
+    with every keyed request ever made. The sweeper runs it; the caller commits.
+    """
+    cutoff = (now if now is not None else datetime.now(UTC)) - KEY_TTL
+    return delete_older_than(session, IdempotencyKey.created_at, cutoff)
+
+
 def _key_of(request: Request) -> str | None:
     key = request.headers.get(HEADER)
     if key is None:
@@ -208,10 +221,10 @@ def _key_of(request: Request) -> str | None:
     return key
 
 
-def _new(request: Request, principal: Principal, session: Session) -> Idempotency:
+def _new(request: Request, user_id: int, session: Session) -> Idempotency:
     key = _key_of(request)
     route = f"{request.method} {request.url.path}"
-    return Idempotency(session, principal.user.id, route, key)
+    return Idempotency(session, user_id, route, key)
 
 
 def _fingerprint(request: Request, body: bytes) -> str:
@@ -221,17 +234,20 @@ def _fingerprint(request: Request, body: bytes) -> str:
     return digest.hexdigest()
 
 
-async def idempotency(
-    request: Request, principal: CurrentUser, session: SessionDep
+@asynccontextmanager
+async def request_guard(
+    request: Request, user_id: int, session: Session
 ) -> AsyncIterator[Idempotency]:
-    """Dependency for POSTs with a buffered body (JSON, forms): replays a repeated request.
+    """Guard a POST with a buffered body (JSON, forms): replay a repeated request.
+
+    The dependency (`roadload_service.auth.deps.IdempotencyDep`) supplies the user.
 
     Yields
     ------
     Idempotency
         Whose `Idempotency.respond` the view returns.
     """
-    idem = _new(request, principal, session)
+    idem = _new(request, user_id, session)
     if idem.key is not None:
         # FastAPI has already read (and cached) the body to parse it, so this costs nothing.
         fingerprint = _fingerprint(request, await request.body())
@@ -247,10 +263,9 @@ async def idempotency(
     idem.release()
 
 
-def deferred_idempotency(
-    request: Request, principal: CurrentUser, session: SessionDep
-) -> Iterator[Idempotency]:
-    """Dependency for streamed bodies: the view calls `Idempotency.begin` with its own digest.
+@contextmanager
+def deferred_guard(request: Request, user_id: int, session: Session) -> Iterator[Idempotency]:
+    """Guard a streamed body: the view calls `Idempotency.begin` with its own digest.
 
     Yields
     ------
@@ -258,7 +273,7 @@ def deferred_idempotency(
         The view computes the fingerprint while streaming (e.g. the upload's SHA-256), then
         returns ``idem.begin(fp)`` if not None, else ``idem.respond(...)``.
     """
-    idem = _new(request, principal, session)
+    idem = _new(request, user_id, session)
     try:
         yield idem
     except BaseException:
@@ -275,10 +290,6 @@ def fingerprint_of(*parts: str | bytes) -> str:
         digest.update(len(data).to_bytes(8, "big"))
         digest.update(data)
     return digest.hexdigest()
-
-
-IdempotencyDep = Annotated[Idempotency, Depends(idempotency)]
-DeferredIdempotencyDep = Annotated[Idempotency, Depends(deferred_idempotency)]
 
 
 async def _replay_handler(request: Request, exc: Exception) -> Response:

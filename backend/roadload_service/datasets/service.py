@@ -22,7 +22,7 @@ from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from roadload import PAYLOADS, ROAD_TYPES, RegionDataset
-from roadload_service.audit.models import AuditEntry
+from roadload_service.audit.service import record
 from roadload_service.datasets.models import DatasetVersion, Region, RoadTypeStatsRow, UsageRow
 
 SURVEY_DIR = "surveys"
@@ -254,14 +254,15 @@ def create_dataset_version(
         with session.begin_nested():
             session.add(version)
             session.flush()
-            session.add(
-                AuditEntry(
-                    actor_id=author_id,
-                    action="dataset_version.create",
-                    object_type="dataset_version",
-                    object_id=version.id,
-                    detail={"region": region_name, "number": version.number, "reason": reason},
-                )
+            record(
+                session,
+                author_id,
+                "dataset_version.create",
+                "dataset_version",
+                version.id,
+                region=region_name,
+                number=version.number,
+                reason=reason,
             )
     except IntegrityError as exc:
         raise VersionConflictError(

@@ -11,24 +11,15 @@ from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Query, Request, Response
 from fastapi.responses import JSONResponse, PlainTextResponse
+from starlette.concurrency import run_in_threadpool
 
 from roadload import DatasetError
 from roadload_service.api.bodies import read_text
-from roadload_service.api.deps import (
-    Admin,
-    PageDep,
-    Reader,
-    SessionDep,
-    SettingsDep,
-    paginated,
-)
+from roadload_service.api.deps import PageDep, SessionDep, SettingsDep, paginated
 from roadload_service.api.errors import ProblemError
-from roadload_service.api.idempotency import (
-    DeferredIdempotencyDep,
-    IdempotencyDep,
-    fingerprint_of,
-)
+from roadload_service.api.idempotency import fingerprint_of
 from roadload_service.api.text import NulFreeStr, require_nul_free
+from roadload_service.auth.deps import Admin, DeferredIdempotencyDep, IdempotencyDep, Reader
 from roadload_service.datasets import catalog, formats
 from roadload_service.datasets.models import DatasetVersion, Region
 from roadload_service.datasets.schemas import (
@@ -50,7 +41,6 @@ from roadload_service.datasets.service import (
     diff_versions,
     version_document,
 )
-from roadload_service.estimations.schemas import FromEstimations
 
 router = APIRouter(prefix="/regions", tags=["datasets"])
 
@@ -246,48 +236,6 @@ def create_version(
     )
 
 
-@router.post(
-    "/{region_id}/versions/from-estimations",
-    status_code=201,
-    response_model=VersionDetail,
-    summary="Create the region's next version from its accepted road estimations (admin).",
-    description=(
-        "Per road type with accepted estimations, S0, θ and speed mean and std (sample std, "
-        "0 for a single estimation) come from them; the other road types, the usage table "
-        "and the survey are carried over from the latest version. The estimations' ids are "
-        "the version's `source`; 422 when the region has no accepted estimation."
-    ),
-)
-def create_version_from_estimations(
-    region_id: int,
-    body: FromEstimations,
-    principal: Admin,
-    session: SessionDep,
-    settings: SettingsDep,
-    idem: IdempotencyDep,
-    request: Request,
-) -> Response:
-    """Aggregate the accepted evidence into a new immutable version."""
-    # Imported here: the estimations domain depends on datasets, not the other way round.
-    from roadload_service.estimations import service as estimations
-
-    region = _region(session, region_id)
-    try:
-        version, _ = estimations.version_from_estimations(
-            session, settings, region, actor_id=principal.user.id, reason=body.reason
-        )
-    except estimations.EstimationInputError as exc:
-        raise ProblemError(422, str(exc), title="Nothing to build a version from") from exc
-    except VersionConflictError as exc:
-        raise ProblemError(409, f"{exc}; retry") from exc
-    except SurveyFileError as exc:
-        raise _survey_unreadable(exc) from exc
-    detail = VersionDetail(
-        **VersionOut.model_validate(version).model_dump(), dataset=version_document(version)
-    )
-    return idem.respond(201, detail, _version_location(request, version))
-
-
 @router.get(
     "/{region_id}/versions/{number}",
     response_model=VersionDetail,
@@ -412,7 +360,8 @@ async def import_version(
     source = ""
     try:
         if format == "csv":
-            data = formats.tables_from_csv(text)
+            # In a worker thread: a body of up to 32 MB is not parsed on the event loop.
+            data = await run_in_threadpool(formats.tables_from_csv, text)
             latest = catalog.latest_version(session, region.id)
             rows = catalog.full_document(latest, settings.data_dir).get("survey_rows")
             if rows is not None:
@@ -483,7 +432,8 @@ def download_survey(
     summary="Upload survey rows as CSV, creating a new version (admin).",
     description=(
         CSV_SURVEY_DOC + " The new version keeps the latest version's tables; "
-        "`surveyed_customers` defaults to the number of rows. Invalid rows: 422, nothing stored."
+        "`surveyed_customers` defaults to the number of rows. Invalid rows, or more than "
+        "`max_survey_rows` of them (counted before any is parsed): 422, nothing stored."
     ),
     openapi_extra={
         "requestBody": {
@@ -509,7 +459,7 @@ async def upload_survey(
         return replay
     region = _region(session, region_id)
     try:
-        rows = formats.survey_from_csv(text)
+        rows = await run_in_threadpool(formats.survey_from_csv, text, settings.max_survey_rows)
         latest = catalog.latest_version(session, region.id)
     except formats.CsvFormatError as exc:
         raise _invalid_dataset(exc) from exc

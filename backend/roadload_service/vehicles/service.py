@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 from sqlalchemy import func, select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
+from roadload import DEFAULT_VEHICLE
 from roadload import Vehicle as CoreVehicle
 from roadload_service.audit.service import record
 from roadload_service.vehicles.models import Vehicle
@@ -33,24 +34,92 @@ def _core(params: Mapping[str, Any]) -> CoreVehicle:
         raise InvalidVehicleError(str(exc)) from exc
 
 
+def visible_to(vehicle: Vehicle, user_id: int, *, admin: bool = False) -> bool:
+    """Whether ``user_id`` may see ``vehicle``: a shared one, their own, or any for an admin.
+
+    The rule of campaign and estimation creation (another user's private vehicle does not
+    exist for them), so a list never offers a vehicle a submission would refuse.
+    """
+    return admin or vehicle.owner_id is None or vehicle.owner_id == user_id
+
+
 def list_vehicles(
-    session: Session, *, owner_id: int | None, limit: int, offset: int
+    session: Session,
+    *,
+    owner_id: int | None,
+    limit: int,
+    offset: int,
+    viewer_id: int | None = None,
+    admin: bool = False,
 ) -> tuple[list[Vehicle], int]:
-    """Return a page of vehicles (all, or one owner's), ordered by id, and their number."""
+    """Return a page of vehicles ordered by id, and their number.
+
+    Parameters
+    ----------
+    owner_id : int or None
+        Only this owner's vehicles.
+    viewer_id : int or None
+        Who asks: without ``owner_id`` the page holds the shared vehicles and theirs, the
+        vehicles they can submit with; another owner's private ones are listed to an admin
+        only, and only when asked for by ``owner_id``. None: every vehicle (internal use).
+    admin : bool
+        Whether the viewer is an admin.
+    """
     query = select(Vehicle)
     if owner_id is not None:
         query = query.where(Vehicle.owner_id == owner_id)
+    if viewer_id is not None and not (admin and owner_id is not None):
+        query = query.where((Vehicle.owner_id.is_(None)) | (Vehicle.owner_id == viewer_id))
     total = session.scalar(select(func.count()).select_from(query.subquery())) or 0
     rows = session.scalars(query.order_by(Vehicle.id).limit(limit).offset(offset))
     return list(rows), total
 
 
-def get_vehicle(session: Session, vehicle_id: int) -> Vehicle:
-    """Return vehicle ``vehicle_id``; raise `NotFoundError` if missing."""
+def get_vehicle(
+    session: Session, vehicle_id: int, *, viewer_id: int | None = None, admin: bool = False
+) -> Vehicle:
+    """Return vehicle ``vehicle_id``; raise `NotFoundError` if missing or hidden.
+
+    Hidden: not `visible_to` ``viewer_id`` (None: no check), as campaign creation reports it.
+    """
     vehicle = session.get(Vehicle, vehicle_id)
-    if vehicle is None:
+    if vehicle is None or (
+        viewer_id is not None and not visible_to(vehicle, viewer_id, admin=admin)
+    ):
         raise NotFoundError(f"no vehicle {vehicle_id}")
     return vehicle
+
+
+def core_vehicle(
+    session: Session,
+    vehicle_id: int | None,
+    owner_id: int,
+    *,
+    missing: Callable[[str], Exception] = NotFoundError,
+    invalid: Callable[[str], Exception] = InvalidVehicleError,
+) -> CoreVehicle:
+    """Return the `roadload.Vehicle` a job of ``owner_id`` runs with (campaigns, estimations).
+
+    None gives roadload's default vehicle; another user's private vehicle is reported as
+    missing, not as forbidden: its existence is not the caller's business.
+
+    Raises
+    ------
+    Exception
+        ``missing(message)`` when no such vehicle is visible to ``owner_id`` (default
+        `NotFoundError`), ``invalid(message)`` when `roadload.Vehicle` refuses its stored
+        parameters (default `InvalidVehicleError`): each job kind raises its own errors.
+    """
+    if vehicle_id is None:
+        return DEFAULT_VEHICLE
+    try:
+        row = get_vehicle(session, vehicle_id, viewer_id=owner_id)
+    except NotFoundError as exc:
+        raise missing(str(exc)) from None
+    try:
+        return row.to_core()
+    except ValueError as exc:
+        raise invalid(f"vehicle {vehicle_id}: {exc}") from None
 
 
 def _flush_named(session: Session, vehicle: Vehicle) -> None:

@@ -1,4 +1,9 @@
-"""Vehicles: everyone reads; engineers create and change their own; admins change any."""
+"""Vehicles: engineers create and change their own; admins change any.
+
+Everyone reads the shared vehicles and their own; another user's private vehicle is "not
+found" (404), as campaign and estimation creation report it; admins read any by id, and
+list another owner's with ``owner_id``.
+"""
 
 from __future__ import annotations
 
@@ -6,16 +11,9 @@ from typing import Annotated, Any
 
 from fastapi import APIRouter, Query, Request, Response
 
-from roadload_service.api.deps import (
-    PageDep,
-    Reader,
-    SessionDep,
-    Writer,
-    owned_or_admin,
-    paginated,
-)
+from roadload_service.api.deps import PageDep, SessionDep, paginated
 from roadload_service.api.errors import ProblemError
-from roadload_service.api.idempotency import IdempotencyDep
+from roadload_service.auth.deps import IdempotencyDep, Principal, Reader, Writer, owned_or_admin
 from roadload_service.vehicles import service
 from roadload_service.vehicles.models import Vehicle
 from roadload_service.vehicles.schemas import VehicleCreate, VehicleList, VehicleOut, VehiclePatch
@@ -36,14 +34,24 @@ def vehicle_out(vehicle: Vehicle) -> VehicleOut:
     )
 
 
-def _get(session: SessionDep, vehicle_id: int) -> Vehicle:
+def _get(session: SessionDep, principal: Principal, vehicle_id: int) -> Vehicle:
     try:
-        return service.get_vehicle(session, vehicle_id)
+        return service.get_vehicle(
+            session, vehicle_id, viewer_id=principal.user.id, admin=principal.is_admin
+        )
     except service.NotFoundError as exc:
         raise ProblemError(404, str(exc)) from exc
 
 
-@router.get("", response_model=VehicleList, summary="List vehicles (shared and everyone's).")
+@router.get(
+    "",
+    response_model=VehicleList,
+    summary="List the vehicles you can use: the shared ones and your own.",
+    description=(
+        "Another user's private vehicles are not listed (campaign and estimation creation "
+        "refuse them too); an admin lists them with `owner_id`."
+    ),
+)
 def list_vehicles(
     principal: Reader,
     session: SessionDep,
@@ -52,7 +60,12 @@ def list_vehicles(
 ) -> dict[str, Any]:
     """Return a page of vehicles ordered by id."""
     rows, total = service.list_vehicles(
-        session, owner_id=owner_id, limit=page.limit, offset=page.offset
+        session,
+        owner_id=owner_id,
+        limit=page.limit,
+        offset=page.offset,
+        viewer_id=principal.user.id,
+        admin=principal.is_admin,
     )
     return paginated([vehicle_out(v) for v in rows], total, page)
 
@@ -85,10 +98,14 @@ def create_vehicle(
     return idem.respond(201, vehicle_out(vehicle), location)
 
 
-@router.get("/{vehicle_id}", response_model=VehicleOut, summary="One vehicle.")
+@router.get(
+    "/{vehicle_id}",
+    response_model=VehicleOut,
+    summary="One vehicle (404 for another user's private one, except to an admin).",
+)
 def get_vehicle(vehicle_id: int, principal: Reader, session: SessionDep) -> VehicleOut:
     """Return vehicle ``vehicle_id``."""
-    return vehicle_out(_get(session, vehicle_id))
+    return vehicle_out(_get(session, principal, vehicle_id))
 
 
 @router.patch(
@@ -100,7 +117,7 @@ def update_vehicle(
     vehicle_id: int, body: VehiclePatch, principal: Writer, session: SessionDep
 ) -> VehicleOut:
     """Merge the given parameters, validate the result with roadload, and store it."""
-    vehicle = _get(session, vehicle_id)
+    vehicle = _get(session, principal, vehicle_id)
     owned_or_admin(principal, vehicle.owner_id)
     params = body.model_dump(exclude={"name"}, exclude_unset=True)
     if any(value is None for value in params.values()):
@@ -123,7 +140,7 @@ def update_vehicle(
 )
 def delete_vehicle(vehicle_id: int, principal: Writer, session: SessionDep) -> Response:
     """Remove the vehicle."""
-    vehicle = _get(session, vehicle_id)
+    vehicle = _get(session, principal, vehicle_id)
     owned_or_admin(principal, vehicle.owner_id)
     service.delete_vehicle(session, vehicle, actor_id=principal.user.id)
     return Response(status_code=204)

@@ -7,7 +7,7 @@ import pytest
 from fastapi import FastAPI
 from sqlalchemy import func, select, update
 
-from roadload import reference_document
+from roadload import DEFAULT_VEHICLE, reference_document
 from roadload_service.api.errors import ProblemError
 from roadload_service.api.idempotency import Idempotency
 from roadload_service.api.models import IdempotencyKey
@@ -101,3 +101,36 @@ def test_overlong_key_is_422(client: StrictClient, admin: Actor) -> None:
     headers = {**admin.headers, "Idempotency-Key": "k" * 300}
     response = client.post("/api/v1/regions", json={}, headers=headers)
     assert_problem(response, 422, "Idempotency-Key")
+
+
+def test_keys_past_their_retention_are_purged_by_the_sweeper(
+    app: FastAPI, client: StrictClient, engineer: Actor
+) -> None:
+    from roadload_service.api.idempotency import KEY_TTL
+    from roadload_service.settings import Settings
+    from roadload_service.sweeper import sweep_orphans
+
+    keys = {age: f"purge-{age}-{uuid.uuid4().hex}" for age in ("old", "young")}
+    for key in keys.values():
+        name = f"v-{uuid.uuid4().hex[:8]}"
+        response = client.post(
+            "/api/v1/vehicles",
+            json={"name": name, **DEFAULT_VEHICLE.to_dict()},
+            headers={**engineer.headers, "Idempotency-Key": key},
+        )
+        assert response.status_code == 201, response.text
+    factory = app.state.sessionmaker
+    with factory() as session:
+        session.execute(
+            update(IdempotencyKey)
+            .where(IdempotencyKey.key == keys["old"])
+            .values(created_at=datetime.now(UTC) - KEY_TTL - timedelta(minutes=1))
+        )
+        session.commit()
+    settings: Settings = app.state.settings
+    # Files young enough are never swept: only the rows are at stake here.
+    sweep_orphans(factory, settings, min_age_s=1e9)
+    with factory() as session:
+        query = select(IdempotencyKey.key).where(IdempotencyKey.key.in_(keys.values()))
+        left = set(session.scalars(query))
+    assert left == {keys["young"]}

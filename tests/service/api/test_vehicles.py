@@ -24,16 +24,16 @@ def test_crud_by_owner(client: StrictClient, engineer: Actor, viewer: Actor) -> 
     vehicle = _create(client, engineer)
     assert vehicle["owner_id"] == engineer.id and not vehicle["shared"]
     assert vehicle["sprung_mass_kg"] == {"0%": 380.0, "50%": 420.0, "100%": 460.0}
-    assert client.get(f"{BASE}/{vehicle['id']}", headers=viewer.headers).json() == vehicle
+    assert client.get(f"{BASE}/{vehicle['id']}", headers=engineer.headers).json() == vehicle
     patched = client.patch(
         f"{BASE}/{vehicle['id']}", json={"unsprung_mass_kg": 45.0}, headers=engineer.headers
     )
     assert patched.status_code == 200, patched.text
     assert patched.json()["unsprung_mass_kg"] == 45.0
-    mine = client.get(f"{BASE}?owner_id={engineer.id}", headers=viewer.headers).json()
+    mine = client.get(f"{BASE}?owner_id={engineer.id}", headers=engineer.headers).json()
     assert [v["id"] for v in mine["items"]] == [vehicle["id"]]
     assert client.delete(f"{BASE}/{vehicle['id']}", headers=engineer.headers).status_code == 204
-    assert_problem(client.get(f"{BASE}/{vehicle['id']}", headers=viewer.headers), 404)
+    assert_problem(client.get(f"{BASE}/{vehicle['id']}", headers=engineer.headers), 404)
 
 
 def test_invalid_vehicle_is_422_with_roadloads_message(
@@ -67,8 +67,9 @@ def test_ownership(
     vehicle = _create(client, engineer)
     url = f"{BASE}/{vehicle['id']}"
     change = {"unsprung_mass_kg": 41.0}
-    assert_problem(client.patch(url, json=change, headers=other_engineer.headers), 403, "owner")
-    assert_problem(client.delete(url, headers=other_engineer.headers), 403)
+    # Another engineer's private vehicle does not exist for them (as for campaign creation).
+    assert_problem(client.patch(url, json=change, headers=other_engineer.headers), 404)
+    assert_problem(client.delete(url, headers=other_engineer.headers), 404)
     assert_problem(client.patch(url, json=change, headers=viewer.headers), 403)
     assert client.patch(url, json=change, headers=admin.headers).status_code == 200
     assert client.delete(url, headers=admin.headers).status_code == 204
@@ -116,3 +117,48 @@ def test_idempotency_key_is_per_user_and_released_on_error(
     assert_problem(client.post(BASE, json=bad, headers=headers), 422)
     good = client.post(BASE, json={**body, "name": "retry"}, headers=headers)
     assert good.status_code == 201
+
+
+def test_listing_and_reading_follow_the_campaign_creation_rule(
+    client: StrictClient, engineer: Actor, other_engineer: Actor, viewer: Actor, admin: Actor
+) -> None:
+    # Issue 10: every user could list all vehicles while campaign creation hid another user's
+    # private one. Now both show the shared vehicles and one's own.
+    mine = _create(client, engineer, name="private-van")
+    theirs = _create(client, other_engineer, name="their-van")
+
+    def listed(actor: Actor, **query: Any) -> set[int]:
+        response = client.get(BASE, params={"limit": 500, **query}, headers=actor.headers)
+        assert response.status_code == 200, response.text
+        return {v["id"] for v in response.json()["items"]}
+
+    def usable(actor: Actor, vehicle_id: int) -> bool:
+        # What campaign creation accepts. The bad override is checked after the vehicle, so
+        # nothing is created: a usable vehicle gets the override's 422, a hidden one its own.
+        body = {"region": "A", "vehicle_id": vehicle_id, "vehicle_overrides": {"flux": 1.0}}
+        response = client.post("/api/v1/campaigns", json=body, headers=actor.headers)
+        assert response.status_code in (404, 422), response.text
+        return f"no vehicle {vehicle_id}" not in response.text
+
+    for actor, own in ((engineer, mine), (other_engineer, theirs)):
+        other = theirs if own is mine else mine
+        ids = listed(actor)
+        assert own["id"] in ids and other["id"] not in ids
+        assert usable(actor, own["id"]) and not usable(actor, other["id"])
+        assert client.get(f"{BASE}/{own['id']}", headers=actor.headers).status_code == 200
+        assert_problem(
+            client.get(f"{BASE}/{other['id']}", headers=actor.headers),
+            404,
+            f"no vehicle {other['id']}",
+        )
+        # Naming the other owner does not reveal their private vehicles either.
+        assert other["id"] not in listed(actor, owner_id=other["owner_id"])
+    shared = listed(viewer)
+    assert mine["id"] not in shared and theirs["id"] not in shared
+    assert shared and shared <= listed(engineer)
+    assert_problem(client.get(f"{BASE}/{mine['id']}", headers=viewer.headers), 404)
+    # Admins manage every vehicle: any by id, another owner's list with owner_id; their
+    # default list is, as for everyone, what they can submit with.
+    assert client.get(f"{BASE}/{theirs['id']}", headers=admin.headers).status_code == 200
+    assert listed(admin, owner_id=other_engineer.id) == {theirs["id"]}
+    assert theirs["id"] not in listed(admin)

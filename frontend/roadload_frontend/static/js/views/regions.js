@@ -275,7 +275,8 @@ function historyBlock(regionId, versions, showNow = false) {
 function fromEstimationsBlock(ctx, region, accepted, made) {
   const reason = field("Reason for the new version", h("textarea", { name: "from-estimations-reason", rows: 2, required: true }), "required; recorded with the version");
   const error = h("p", { class: "error", role: "alert", id: "from-estimations-error" });
-  const status = h("p", { class: "ok", role: "status", id: "from-estimations-status" }, made ? `Created v${made.number}: ${made.source}.` : "");
+  const status = h("p", { class: "ok", role: "status", id: "from-estimations-status" }, made ? `Created v${made.number} from accepted estimations (its source names them).` : "");
+  const evidence = made && made.evidence ? evidenceNote(made.evidence) : null;
   const button = h("button", { type: "submit", class: "primary" }, "New version from accepted estimations");
   const byType = {};
   for (const e of accepted) (byType[e.road_type] ||= []).push(e);
@@ -294,10 +295,11 @@ function fromEstimationsBlock(ctx, region, accepted, made) {
             es.map((e) => num(e.s0_m3 * 1e6, 4)).join(", "),
           ]),
         ),
-    h("p", { class: "hint" }, "Road types with accepted estimations get their S0, θ and speed mean and std from them; the other road types, the usage table and the survey are carried over from the latest version."),
+    h("p", { class: "hint" }, "Road types with accepted estimations get their S0, θ and speed means from them. One upload is one drive (accepting another estimation of it replaces the earlier one), and a standard deviation needs enough drives (5 unless the server's ROADLOAD_EVIDENCE_MIN_DRIVES_FOR_STD says otherwise): with fewer, the road type keeps the latest version's stds. The other road types, the usage table and the survey are carried over from the latest version."),
     reason.wrap,
     button,
     status,
+    evidence,
     error,
   );
   reason.input.addEventListener("input", () => showError(reason.error, null, reason.input));
@@ -322,6 +324,21 @@ function fromEstimationsBlock(ctx, region, accepted, made) {
     }
   });
   return form;
+}
+
+// What the new version kept from the previous one, and why (the server's evidence report).
+function evidenceNote(ev) {
+  const items = ev.kept.map((k) => h("li", {}, `${k.road_type}: ${k.statistics.join(", ")} kept from v${k.from_version} (${k.reason})`));
+  if (ev.ignored_estimation_ids.length) {
+    items.push(h("li", {}, `Estimations ${ev.ignored_estimation_ids.map((i) => `#${i}`).join(", ")} not used: a newer estimation of the same recording was.`));
+  }
+  return h(
+    "div",
+    { id: "from-estimations-evidence", role: "note" },
+    items.length
+      ? [h("p", {}, "Kept their previous values:"), h("ul", {}, items)]
+      : h("p", {}, `Every updated road type has at least ${ev.min_drives_for_std} drives: its means and stds come from them.`),
+  );
 }
 
 function importBlock(ctx, region) {
