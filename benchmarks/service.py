@@ -41,6 +41,7 @@ import roadload
 from roadload_service.auth.models import User
 from roadload_service.campaigns import service
 from roadload_service.campaigns.models import Campaign
+from roadload_service.campaigns.status import campaign_status
 from roadload_service.db import create_db_engine, session_factory
 from roadload_service.migrations import upgrade
 from roadload_service.seed import ADMIN_USERNAME, seed
@@ -172,7 +173,7 @@ class Setup:
             cid, chunks = c.id, c.chunk_count
         while True:
             with self.sessions() as session:
-                st = service.campaign_status(session, cid)
+                st = campaign_status(session, cid)
             if st["status"] in ("succeeded", "failed", "cancelled"):
                 break
             if time.perf_counter() - t0 > TIMEOUT_S:

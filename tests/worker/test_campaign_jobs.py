@@ -18,9 +18,11 @@ import pytest
 from sqlalchemy import func, select, update
 
 import roadload
-from roadload_service.campaigns import service
+from roadload_service.campaigns import flows, scheduled, service
 from roadload_service.campaigns.models import Campaign, CampaignChunk, CampaignTask
+from roadload_service.campaigns.status import campaign_status
 from roadload_service.jobs.models import Job
+from tests.worker.brokers import delete_messages
 from tests.worker.conftest import Setup, Worker, _free_port
 
 SEED = 20261212
@@ -57,7 +59,7 @@ def create(setup: Setup, settings: Any = None, **kw: Any) -> Campaign:
 
 def status(setup: Setup, campaign_id: int) -> dict[str, Any]:
     with setup.sessions() as session:
-        return service.campaign_status(session, campaign_id)
+        return campaign_status(session, campaign_id)
 
 
 def wait_for(
@@ -213,14 +215,14 @@ def test_cancel_of_a_queued_campaign_is_immediate(setup: Setup) -> None:
 def test_redelivered_chunks_are_stored_once_and_aggregation_is_idempotent(setup: Setup) -> None:
     lost = setup.with_broker("lost")  # nobody consumes it: the test plays the worker
     campaign = create(setup, lost)
-    service.run_chunk(setup.sessions, lost, campaign.id, 0)
-    service.run_chunk(setup.sessions, lost, campaign.id, 0)  # a redelivery
+    flows.run_chunk(setup.sessions, lost, campaign.id, 0)
+    flows.run_chunk(setup.sessions, lost, campaign.id, 0)  # a redelivery
     # Two deliveries of one chunk at the same time: one row, whoever wins.
     with ThreadPoolExecutor(2) as pool:
-        list(pool.map(lambda _: service.run_chunk(setup.sessions, lost, campaign.id, 1), [0, 1]))
+        list(pool.map(lambda _: flows.run_chunk(setup.sessions, lost, campaign.id, 1), [0, 1]))
     assert chunk_rows(setup, campaign.id) == 2
     for i in (2, 3):
-        service.run_chunk(setup.sessions, lost, campaign.id, i)
+        flows.run_chunk(setup.sessions, lost, campaign.id, i)
     with setup.sessions() as session:
         tasks = session.scalars(
             select(CampaignTask).where(CampaignTask.campaign_id == campaign.id)
@@ -228,10 +230,10 @@ def test_redelivered_chunks_are_stored_once_and_aggregation_is_idempotent(setup:
         agg = next(t for t in tasks if t.kind == "aggregate")
         assert agg.sent_at is not None  # the last chunk enqueued the aggregation
         assert [t.attempts for t in tasks if t.kind == "chunk" and t.chunk_index == 0] == [1]
-    service.aggregate(setup.sessions, lost, campaign.id)
+    flows.aggregate(setup.sessions, lost, campaign.id)
     path = setup.settings.data_dir / f"campaigns/{campaign.id}/result.json"
     mtime = path.stat().st_mtime_ns
-    service.aggregate(setup.sessions, lost, campaign.id)  # a redelivery: no-op
+    flows.aggregate(setup.sessions, lost, campaign.id)  # a redelivery: no-op
     assert path.stat().st_mtime_ns == mtime
     assert chunk_rows(setup, campaign.id) == 4
     assert status(setup, campaign.id)["status"] == "succeeded"
@@ -281,11 +283,11 @@ def test_a_duplicate_message_of_a_live_attempt_is_dropped_uncounted(setup: Setup
         attempt_delivery_id="first",
     )
     for duplicate in ("second", "third", "fourth"):  # re-sent by a reaper, say
-        service.run_chunk(setup.sessions, lost, campaign.id, 0, delivery_id=duplicate)
+        flows.run_chunk(setup.sessions, lost, campaign.id, 0, delivery_id=duplicate)
     assert _attempts(setup, campaign.id, 0) == 1 and chunk_rows(setup, campaign.id) == 0
     assert status(setup, campaign.id)["status"] != "failed"
     # The same message delivered again means its attempt died (late acknowledgement): run it.
-    service.run_chunk(setup.sessions, lost, campaign.id, 0, delivery_id="first")
+    flows.run_chunk(setup.sessions, lost, campaign.id, 0, delivery_id="first")
     assert _attempts(setup, campaign.id, 0) == 2 and chunk_rows(setup, campaign.id) == 1
     # A live attempt's silence past the threshold means it died too: another message runs.
     old = now - timedelta(hours=1)
@@ -298,11 +300,11 @@ def test_a_duplicate_message_of_a_live_attempt_is_dropped_uncounted(setup: Setup
         heartbeat_at=old,
         attempt_delivery_id="first",
     )
-    service.run_chunk(setup.sessions, lost, campaign.id, 1, delivery_id="second")
+    flows.run_chunk(setup.sessions, lost, campaign.id, 1, delivery_id="second")
     assert _attempts(setup, campaign.id, 1) == 2 and chunk_rows(setup, campaign.id) == 2
     for i in (2, 3):
-        service.run_chunk(setup.sessions, lost, campaign.id, i, delivery_id="first")
-    service.aggregate(setup.sessions, lost, campaign.id, delivery_id="agg")
+        flows.run_chunk(setup.sessions, lost, campaign.id, i, delivery_id="first")
+    flows.aggregate(setup.sessions, lost, campaign.id, delivery_id="agg")
     assert status(setup, campaign.id)["status"] == "succeeded"
     assert_matches_reference(setup, campaign.id)
 
@@ -316,11 +318,26 @@ def test_reaper_leaves_queued_chunks_alone_while_the_workers_are_busy(setup: Set
         _set_task(setup, campaign.id, i, sent_at=long_ago)
     # Chunk 0 started and beats: the workers are busy, chunks 1-3 are waiting their turn.
     _set_task(setup, campaign.id, 0, attempts=1, started_at=now, heartbeat_at=now)
-    report = service.reap(setup.sessions, lost, stale_after_s=60.0)  # sent where no one runs it
+    report = scheduled.reap(setup.sessions, lost, stale_after_s=60.0)  # sent where no one runs it
     assert report["chunks_sent"] == 0, report
-    # Once nothing has beaten for the threshold, the started chunk and the queued ones are lost.
+    # Their messages are in the broker: waiting, not lost, however long ago they were sent and
+    # even once chunk 0's attempt is silent (its message back in the queue will run it again).
     _set_task(setup, campaign.id, 0, heartbeat_at=long_ago)
-    report = service.reap(setup.sessions, lost, stale_after_s=60.0)  # sent where no one runs it
+    report = scheduled.reap(setup.sessions, lost, stale_after_s=60.0)
+    assert report["chunks_sent"] == 0, report
+    # Once the broker has lost them, the silent chunk and the queued ones are sent again.
+    with setup.sessions() as session:
+        ids = {
+            i
+            for i in session.scalars(
+                select(CampaignTask.celery_task_id).where(
+                    CampaignTask.campaign_id == campaign.id, CampaignTask.kind == "chunk"
+                )
+            )
+            if i is not None
+        }
+    assert delete_messages(lost, ids) == 4  # other tests' messages in "lost" stay
+    report = scheduled.reap(setup.sessions, lost, stale_after_s=60.0)
     assert report["chunks_sent"] == 4, report
     assert _attempts(setup, campaign.id, 0) == 1  # sending counts no attempt
     with setup.sessions() as session:
@@ -334,7 +351,7 @@ def test_reaper_sends_a_campaign_committed_but_never_sent(
     campaign = create(setup, enqueue=False)  # the crash between commit and send
     time.sleep(1.0)
     assert status(setup, campaign.id)["status"] == "queued"
-    report = service.reap(setup.sessions, setup.settings, stale_after_s=0.0)
+    report = scheduled.reap(setup.sessions, setup.settings, stale_after_s=0.0)
     assert report["chunks_sent"] == 4
     assert wait_for(setup, campaign.id, worker=main_worker)["status"] == "succeeded"
     assert_matches_reference(setup, campaign.id)
@@ -343,8 +360,8 @@ def test_reaper_sends_a_campaign_committed_but_never_sent(
 def test_reaper_re_enqueues_missing_chunks(setup: Setup, main_worker: Worker) -> None:
     lost = setup.with_broker("lost")  # a broker that lost every message
     campaign = create(setup, lost)
-    service.run_chunk(setup.sessions, lost, campaign.id, 0)
-    report = service.reap(setup.sessions, setup.settings, stale_after_s=0.0)
+    flows.run_chunk(setup.sessions, lost, campaign.id, 0)
+    report = scheduled.reap(setup.sessions, setup.settings, stale_after_s=0.0)
     assert report["chunks_sent"] == 3  # chunk 0 is stored
     assert wait_for(setup, campaign.id, worker=main_worker)["status"] == "succeeded"
     assert_matches_reference(setup, campaign.id)
@@ -356,9 +373,9 @@ def test_reaper_enqueues_the_aggregation_of_a_complete_campaign(
     lost = setup.with_broker("lost")
     campaign = create(setup, lost)
     for i in range(4):
-        service.run_chunk(setup.sessions, lost, campaign.id, i)  # aggregation sent to "lost"
+        flows.run_chunk(setup.sessions, lost, campaign.id, i)  # aggregation sent to "lost"
     assert status(setup, campaign.id)["status"] == "running"
-    report = service.reap(setup.sessions, setup.settings, stale_after_s=0.0)
+    report = scheduled.reap(setup.sessions, setup.settings, stale_after_s=0.0)
     assert report["chunks_sent"] == 0 and report["aggregations_sent"] == 1
     assert wait_for(setup, campaign.id, worker=main_worker)["status"] == "succeeded"
     assert_matches_reference(setup, campaign.id)
@@ -367,7 +384,7 @@ def test_reaper_enqueues_the_aggregation_of_a_complete_campaign(
 def test_reaper_leaves_live_work_alone(setup: Setup) -> None:
     lost = setup.with_broker("lost")
     campaign = create(setup, lost)
-    report = service.reap(setup.sessions, setup.settings, stale_after_s=3600.0)
+    report = scheduled.reap(setup.sessions, setup.settings, stale_after_s=3600.0)
     assert report["chunks_sent"] == 0 and report["aggregations_sent"] == 0
     with setup.sessions() as session:
         service.cancel_campaign(session, setup.settings, campaign.id)
@@ -381,7 +398,7 @@ def test_a_chunk_that_kills_its_worker_fails_the_campaign_at_the_attempt_limit(
     worker = start_worker(
         crash,
         concurrency=2,
-        ROADLOAD_TEST_CRASH_CHUNK="0",
+        ROADLOAD_TEST_CRASH_AT="campaign.mid_chunk:0",
         ROADLOAD_REAPER_INTERVAL_S="0.25",
         ROADLOAD_REAPER_STALE_S="1",
     )
@@ -409,13 +426,13 @@ def test_a_lost_chunk_file_makes_the_chunk_run_again(setup: Setup) -> None:
     lost = setup.with_broker("lost")
     campaign = create(setup, lost)
     for i in range(4):
-        service.run_chunk(setup.sessions, lost, campaign.id, i)
+        flows.run_chunk(setup.sessions, lost, campaign.id, i)
     (setup.settings.data_dir / f"campaigns/{campaign.id}/chunks/00002.npz").unlink()
-    service.aggregate(setup.sessions, lost, campaign.id)
+    flows.aggregate(setup.sessions, lost, campaign.id)
     assert status(setup, campaign.id)["status"] == "running"
     assert chunk_rows(setup, campaign.id) == 3  # the row without its file is forgotten
-    service.run_chunk(setup.sessions, lost, campaign.id, 2)
-    service.aggregate(setup.sessions, lost, campaign.id)
+    flows.run_chunk(setup.sessions, lost, campaign.id, 2)
+    flows.aggregate(setup.sessions, lost, campaign.id)
     assert status(setup, campaign.id)["status"] == "succeeded"
     assert_matches_reference(setup, campaign.id)
 
@@ -431,7 +448,7 @@ def test_unknown_inputs_and_finished_campaigns_are_reported(setup: Setup) -> Non
                 session, setup.settings, owner_id=setup.owner_id, region="A", vehicle_id=10**6
             )
         with pytest.raises(service.CampaignNotFoundError):
-            service.campaign_status(session, 10**6)
+            campaign_status(session, 10**6)
     campaign = create(setup, enqueue=False)
     with setup.sessions() as session:
         row = session.get(Campaign, campaign.id)
@@ -458,6 +475,6 @@ def test_an_unreachable_broker_leaves_a_queued_campaign_for_the_reaper(
             select(CampaignTask.sent_at).where(CampaignTask.campaign_id == campaign.id)
         ).all()
     assert sent == [None] * 5
-    report = service.reap(setup.sessions, setup.settings, stale_after_s=0.0)
+    report = scheduled.reap(setup.sessions, setup.settings, stale_after_s=0.0)
     assert report["chunks_sent"] == 4
     assert wait_for(setup, campaign.id, worker=main_worker)["status"] == "succeeded"

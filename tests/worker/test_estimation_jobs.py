@@ -17,7 +17,8 @@ from typing import Any
 import pytest
 
 from roadload import DEFAULT_VEHICLE, estimate_road, read_measurement
-from roadload_service.campaigns import service as campaigns
+from roadload_service.campaigns import scheduled as campaign_kind
+from roadload_service.estimations import scheduled as estimation_kind
 from roadload_service.estimations import service
 from roadload_service.estimations.models import Estimation
 from roadload_service.measurements import parsing
@@ -34,10 +35,10 @@ def _recording() -> Recording:
 
 
 @cache
-def _in_process() -> dict[str, Any]:
+def _in_process(calibrate: bool = False) -> dict[str, Any]:
     """What the library computes for the recording: the worker must give the same."""
     measurement = read_measurement(_recording().content)
-    return estimate_road(measurement, CHANNEL_MAP, DEFAULT_VEHICLE).to_dict()
+    return estimate_road(measurement, CHANNEL_MAP, DEFAULT_VEHICLE, calibrate=calibrate).to_dict()
 
 
 def _measurement(setup: Setup) -> int:
@@ -112,16 +113,27 @@ def test_estimation_on_the_worker_equals_the_in_process_one(setup: Setup, worker
     assert step == 0.05 and heights.size * step == pytest.approx(got["length_m"], abs=0.1)
 
 
+def test_a_calibrating_estimation_on_the_worker_equals_the_in_process_one(
+    setup: Setup, worker: Worker
+) -> None:
+    # 72 s of recording: enough to calibrate ks/ms and cs/ms (issue 16).
+    estimation_id = _create(setup, calibrate=True)
+    got = _wait(setup, estimation_id, worker)
+    assert got["status"] == "succeeded", got
+    assert got["calibrate"] is True and got["result"] == _in_process(True)
+    assert got["calibration"] is not None and got["result"]["calibrated"] is True
+
+
 def test_reaper_sends_an_estimation_committed_but_never_sent(setup: Setup, worker: Worker) -> None:
     estimation_id = _create(setup, enqueue=False)  # the crash between commit and send
     time.sleep(0.5)
     with setup.sessions() as session:
         assert service.status_of(session, estimation_id)["status"] == "queued"
     # The campaigns' reaper does not send estimation jobs.
-    assert campaigns.reap(setup.sessions, setup.settings, stale_after_s=0.0)["chunks_sent"] == 0
+    assert campaign_kind.reap(setup.sessions, setup.settings, stale_after_s=0.0)["chunks_sent"] == 0
     with setup.sessions() as session:
         assert service.status_of(session, estimation_id)["status"] == "queued"
-    report = service.reap(setup.sessions, setup.settings, stale_after_s=0.0)
+    report = estimation_kind.reap(setup.sessions, setup.settings, stale_after_s=0.0)
     assert report["estimations_sent"] >= 1
     got = _wait(setup, estimation_id, worker)
     assert got["status"] == "succeeded" and got["attempts"] == 1, got
@@ -135,7 +147,7 @@ def test_reaper_resends_an_estimation_whose_message_was_lost(setup: Setup, worke
         got = service.status_of(session, estimation_id)
     assert got["status"] == "queued" and got["attempts"] == 0
     # Sent, never started, the workers idle: at a threshold of 0 s the message counts as lost.
-    report = service.reap(setup.sessions, setup.settings, stale_after_s=0.0)
+    report = estimation_kind.reap(setup.sessions, setup.settings, stale_after_s=0.0)
     assert report["estimations_sent"] >= 1
     got = _wait(setup, estimation_id, worker)
     assert got["status"] == "succeeded" and got["attempts"] == 1, got

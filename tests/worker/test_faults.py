@@ -28,6 +28,7 @@ from sqlalchemy import select
 import roadload
 from roadload_service.campaigns import service
 from roadload_service.campaigns.models import Campaign, CampaignChunk, CampaignTask
+from roadload_service.campaigns.status import campaign_status
 from roadload_service.jobs.models import Job
 from roadload_service.settings import Settings
 from tests.hardening.figures import record
@@ -71,7 +72,7 @@ def create(setup: Setup, settings: Settings, **kw: Any) -> Campaign:
 
 def status(setup: Setup, campaign_id: int) -> dict[str, Any]:
     with setup.sessions() as session:
-        st: dict[str, Any] = service.campaign_status(session, campaign_id)
+        st: dict[str, Any] = campaign_status(session, campaign_id)
         return st
 
 

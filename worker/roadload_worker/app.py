@@ -27,6 +27,7 @@ from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from roadload_service.jobs.queue import QUEUE, TASK_ROUTES, broker_transport_options
 from roadload_service.settings import get_settings
+from roadload_worker import runtime
 
 log = logging.getLogger(__name__)
 
@@ -119,10 +120,12 @@ if _embedded:
 # -- process hooks ------------------------------------------------------------------------------
 def _on_worker_init(**_: Any) -> None:
     """Prepare the main process before the pool forks (children inherit all of it)."""
-    from roadload import DEFAULT_VEHICLE, CampaignSettings
-    from roadload._campaign import limit_math_threads, warm_up_kernels
+    from roadload import DEFAULT_VEHICLE, CampaignSettings, limit_math_threads, warm_up_kernels
+    from roadload_service.metrics import start_worker_exporter
 
     limit_math_threads()
+    # Before the pool forks: its processes must inherit the metrics' multiprocess mode.
+    start_worker_exporter(_settings)
     # Loaded here, once: forked pool processes inherit the machine code.
     warm_up_kernels(DEFAULT_VEHICLE, CampaignSettings())
     if _embedded and worker_settings.embedded_nice:
@@ -131,30 +134,27 @@ def _on_worker_init(**_: Any) -> None:
 
 def _on_worker_process_init(**_: Any) -> None:
     """Set up one pool process: one BLAS thread, no database connection of the parent."""
-    from roadload._campaign import limit_math_threads
-    from roadload_worker import tasks
+    from roadload import limit_math_threads
 
     limit_math_threads()
-    tasks.forget_inherited_engine()
+    runtime.forget_inherited_engine()
 
 
 _reaper_stop = threading.Event()
 
 
 def _reaper_loop() -> None:
-    from roadload_worker import tasks
-
     last_sweep = float("-inf")
     while not _reaper_stop.is_set():
         try:
-            tasks.reap_now()
+            runtime.reap_now(worker_settings.reaper_stale_s)
         except Exception:  # a database hiccup must not kill the reaper for good
             log.exception("reaper run failed")
         interval = worker_settings.sweep_interval_s
         if interval > 0 and time.monotonic() - last_sweep >= interval:
             last_sweep = time.monotonic()
             try:
-                tasks.sweep_now()
+                runtime.sweep_now(worker_settings.sweep_min_age_s)
             except Exception:
                 log.exception("sweeper run failed")
         if _reaper_stop.wait(worker_settings.reaper_interval_s):

@@ -21,6 +21,7 @@ from sqlalchemy import (
 from sqlalchemy.orm import Mapped, mapped_column
 
 from roadload_service.db import Base, one_of, utcnow
+from roadload_service.jobs.models import UnitMixin
 
 
 class Campaign(Base):
@@ -121,7 +122,7 @@ class CampaignTaskKind(StrEnum):
     AGGREGATE = "aggregate"
 
 
-class CampaignTask(Base):
+class CampaignTask(UnitMixin, Base):
     """The delivery state of one task of a campaign: a chunk of customers, or the aggregation.
 
     Created with the campaign (the chunk plan, plus one aggregation row with ``chunk_index``
@@ -149,14 +150,5 @@ class CampaignTask(Base):
     # Inclusive customer range (the aggregation row spans all customers).
     first_customer: Mapped[int]
     last_customer: Mapped[int]
-    # Deliveries that started work (counted by the worker before it simulates).
-    attempts: Mapped[int] = mapped_column(default=0)
-    # Fraction of the task done by its current attempt, for the campaign's progress.
-    progress: Mapped[float] = mapped_column(default=0.0)
-    celery_task_id: Mapped[str | None] = mapped_column(String(64))
-    # The message (Celery task id) whose delivery runs the current attempt: another message of
-    # the same task arriving while that attempt is alive is a duplicate, not a new attempt.
-    attempt_delivery_id: Mapped[str | None] = mapped_column(String(64))
-    sent_at: Mapped[datetime | None]
-    started_at: Mapped[datetime | None]
-    heartbeat_at: Mapped[datetime | None]
+    # attempts, progress, celery_task_id, attempt_delivery_id, sent_at, started_at,
+    # heartbeat_at: the unit columns of the job protocol (`UnitMixin`).

@@ -1,19 +1,19 @@
 """Campaign files under the data directory: one ``.npz`` per chunk and the ``result.json``.
 
 Large arrays live in files, not rows (ARCHITECTURE.md); rows hold paths relative to the data
-directory so the directory can move. Every file is written under a temporary name and renamed,
-so a crash never leaves a half-written file under the final name.
+directory so the directory can move. Every file is written durably
+(`roadload_service.jobs.files.write_durably`: a unique temporary name, fsync, rename, directory
+fsync), so neither a crash nor a power loss leaves a half-written file under the final name.
 """
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from roadload import SimulationBlock
+from roadload_service.jobs.files import write_durably
 
 CAMPAIGN_DIR = "campaigns"
 
@@ -39,8 +39,6 @@ def write_chunk(data_dir: Path, relpath: str, block: SimulationBlock) -> None:
     Every attempt writes the same bytes for the same chunk (the draws depend on the seed and
     the customer indices only), so a redelivered chunk overwriting the file is harmless.
     """
-    target = data_dir / relpath
-    target.parent.mkdir(parents=True, exist_ok=True)
     arrays = {
         "indices": block.indices,
         "s0": block.s0,
@@ -49,14 +47,7 @@ def write_chunk(data_dir: Path, relpath: str, block: SimulationBlock) -> None:
         "criteria": np.array(list(block.damage), dtype=np.str_),
     }
     arrays.update({f"damage__{c}": d for c, d in block.damage.items()})
-    fd, tmp = tempfile.mkstemp(dir=target.parent, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, **arrays)  # type: ignore[arg-type]
-        os.replace(tmp, target)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_durably(data_dir / relpath, lambda fh: np.savez(fh, **arrays))  # type: ignore[arg-type]
 
 
 def read_chunk(data_dir: Path, relpath: str) -> SimulationBlock:

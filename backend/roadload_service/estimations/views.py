@@ -7,33 +7,43 @@ not found → 404 (422 for ids named in a body), invalid input → 422, wrong st
 from __future__ import annotations
 
 import io
-from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import AbstractContextManager
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Query, Request, Response
 from pydantic import BaseModel
 
 from roadload import write_opencrg, write_profile_csv
-from roadload_service.api.deps import (
-    PageDep,
-    Reader,
-    SessionDep,
-    SettingsDep,
-    Writer,
-    owned_or_admin,
-    paginated,
-)
+from roadload_service.api.deps import PageDep, SessionDep, SettingsDep, paginated
 from roadload_service.api.errors import ProblemError
-from roadload_service.api.idempotency import IdempotencyDep
-from roadload_service.api.limits import check_active_jobs, check_submit_rate
-from roadload_service.estimations import plots, service
+from roadload_service.api.limits import check_submit_rate
+from roadload_service.auth.deps import Admin, IdempotencyDep, Reader, Writer, owned_or_admin
+from roadload_service.datasets import catalog
+from roadload_service.datasets.schemas import VersionOut
+from roadload_service.datasets.service import (
+    NotFoundError,
+    SurveyFileError,
+    VersionConflictError,
+    version_document,
+)
+from roadload_service.estimations import evidence, plots, service
 from roadload_service.estimations.models import Estimation
-from roadload_service.estimations.schemas import EstimationCreate, EstimationList, EstimationOut
-from roadload_service.jobs import service as jobs
+from roadload_service.estimations.schemas import (
+    EstimationCreate,
+    EstimationList,
+    EstimationOut,
+    EvidenceOut,
+    FromEstimations,
+    VersionFromEstimationsOut,
+)
+from roadload_service.jobs.http import accepted, service_errors
+from roadload_service.jobs.limits import check_active_jobs
 from roadload_service.jobs.models import JobStatus
 
 router = APIRouter(prefix="/estimations", tags=["estimations"])
+# The region's next version built from its accepted estimations: a dataset URL, but the
+# estimations domain's rule (datasets knows nothing of estimations).
+regions_router = APIRouter(prefix="/regions", tags=["datasets"])
 
 
 class Figure(BaseModel):
@@ -43,16 +53,13 @@ class Figure(BaseModel):
     layout: dict[str, Any]
 
 
-@contextmanager
-def _service_errors(not_found: int = 404) -> Iterator[None]:
-    try:
-        yield
-    except service.EstimationNotFoundError as exc:
-        raise ProblemError(not_found, str(exc)) from None
-    except service.EstimationInputError as exc:
-        raise ProblemError(422, str(exc), title="Invalid estimation input") from None
-    except jobs.JobStateError as exc:  # EstimationStateError included
-        raise ProblemError(409, str(exc)) from None
+def _service_errors(not_found: int = 404) -> AbstractContextManager[None]:
+    return service_errors(
+        service.EstimationNotFoundError,
+        service.EstimationInputError,
+        "Invalid estimation input",
+        not_found_status=not_found,
+    )
 
 
 def _get(session: SessionDep, estimation_id: int) -> Estimation:
@@ -103,10 +110,9 @@ def create_estimation(
             payload=body.payload,
             smoother=body.smoother,
             time_varying=body.time_varying,
+            calibrate=body.calibrate,
         )
-    out = _out(session, row.id)
-    location = str(request.url_for("get_estimation", estimation_id=row.id).path)
-    return idem.respond(202, out, location)
+    return accepted(idem, request, _out(session, row.id), "get_estimation", estimation_id=row.id)
 
 
 @router.get("", response_model=EstimationList, summary="List estimations, newest first.")
@@ -167,7 +173,7 @@ def accept_estimation(estimation_id: int, principal: Writer, session: SessionDep
     row = _get(session, estimation_id)
     owned_or_admin(principal, row.owner_id)
     with _service_errors():
-        service.accept_estimation(session, row, actor_id=principal.user.id)
+        evidence.accept_estimation(session, row, actor_id=principal.user.id)
     return _out(session, estimation_id)
 
 
@@ -243,3 +249,55 @@ def plot_profile(
     """Return the profile figure."""
     _, heights, step = _profile(session, settings, estimation_id)
     return plots.profile_figure(heights, step)
+
+
+@regions_router.post(
+    "/{region_id}/versions/from-estimations",
+    status_code=201,
+    response_model=VersionFromEstimationsOut,
+    summary="Create the region's next version from its accepted road estimations (admin).",
+    description=(
+        "One accepted estimation per upload is one drive. Per road type with drives, the S0, "
+        "θ and speed means come from them, and each sample std too when there are at least "
+        "ROADLOAD_EVIDENCE_MIN_DRIVES_FOR_STD drives (default 5; for θ, drives with a finite "
+        "θ); otherwise that std keeps the latest version's value. `evidence.kept` and "
+        "`evidence.message` say which road types and statistics kept their previous values "
+        "and why; the version's `source` names the estimations and ends with that message. "
+        "The other road types, the usage table and the survey are carried over from the "
+        "latest version; 422 when the region has no accepted estimation."
+    ),
+)
+def create_version_from_estimations(
+    region_id: int,
+    body: FromEstimations,
+    principal: Admin,
+    session: SessionDep,
+    settings: SettingsDep,
+    idem: IdempotencyDep,
+    request: Request,
+) -> Response:
+    """Aggregate the accepted evidence into a new immutable version."""
+    try:
+        region = catalog.region_by_id(session, region_id)
+    except NotFoundError as exc:
+        raise ProblemError(404, str(exc)) from exc
+    try:
+        version, report = evidence.version_from_estimations(
+            session, settings, region, actor_id=principal.user.id, reason=body.reason
+        )
+    except service.EstimationInputError as exc:
+        raise ProblemError(422, str(exc), title="Nothing to build a version from") from exc
+    except VersionConflictError as exc:
+        raise ProblemError(409, f"{exc}; retry") from exc
+    except SurveyFileError as exc:
+        # The stored file is the server's responsibility: no paths a client could not act on.
+        raise ProblemError(
+            500, "the version's survey file is missing or altered; tell an admin"
+        ) from exc
+    made = VersionFromEstimationsOut(
+        **VersionOut.model_validate(version).model_dump(),
+        dataset=version_document(version),
+        evidence=EvidenceOut.model_validate(report.to_dict()),
+    )
+    location = request.url_for("get_version", region_id=version.region_id, number=version.number)
+    return idem.respond(201, made, str(location.path))

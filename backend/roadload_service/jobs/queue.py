@@ -58,7 +58,7 @@ def producer(settings: Settings) -> Celery:
     return app
 
 
-def send_task(settings: Settings, name: str, *args: Any) -> str:
+def send_task(settings: Settings, name: str, *args: Any, task_id: str | None = None) -> str:
     """Send task ``name`` with positional ``args`` to the broker of ``settings``.
 
     Parameters
@@ -69,11 +69,14 @@ def send_task(settings: Settings, name: str, *args: Any) -> str:
         A registered task name, e.g. ``"roadload.campaign.chunk"``.
     *args : Any
         JSON-serialisable arguments (ids).
+    task_id : str, optional
+        The message's task id, chosen and recorded by the caller before the send (the reaper
+        looks for it in the broker); default: a new one.
 
     Returns
     -------
     str
         The Celery task id.
     """
-    result = producer(settings).send_task(name, args=list(args), queue=QUEUE)
+    result = producer(settings).send_task(name, args=list(args), queue=QUEUE, task_id=task_id)
     return str(result.id)

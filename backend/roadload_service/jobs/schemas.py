@@ -1,4 +1,4 @@
-"""Response bodies of the job list (admin)."""
+"""Response bodies of the job list (admin) and of one job (its owner)."""
 
 from __future__ import annotations
 
@@ -7,13 +7,22 @@ from datetime import datetime
 from pydantic import BaseModel
 
 
+class JobSubject(BaseModel):
+    """What a job works on: ``GET /api/v1/{collection}/{id}`` (e.g. ``campaigns``, 5)."""
+
+    collection: str
+    id: int
+
+
 class JobOut(BaseModel):
-    """One background job, with the campaign it runs (if any)."""
+    """One background job, with what it works on (if anything)."""
 
     id: int
     kind: str
     status: str
     owner_id: int | None
+    subject: JobSubject | None
+    # The subject's id when it is a campaign (kept for clients written before `subject`).
     campaign_id: int | None
     progress: float
     attempts: int

@@ -7,13 +7,18 @@ cannot overwrite each other's terminal status; the first wins and the others cha
 
 from __future__ import annotations
 
-from datetime import datetime
+from typing import Any, TypeVar
 
-from sqlalchemy import update
+from sqlalchemy import select, update
 from sqlalchemy.orm import Session
 
 from roadload_service.db import utcnow
+from roadload_service.jobs.liveness import is_stale
 from roadload_service.jobs.models import Job, JobStatus
+
+T = TypeVar("T")
+
+__all__ = ["is_stale"]  # re-exported: the liveness rules live in `roadload_service.jobs.liveness`
 
 ACTIVE = (JobStatus.QUEUED.value, JobStatus.RUNNING.value)
 """Statuses a job can still leave."""
@@ -27,6 +32,25 @@ MAX_ERROR_CHARS = 2000
 
 class JobStateError(RuntimeError):
     """The job is not in a status that allows the operation (an HTTP 409)."""
+
+
+class JobInputError(ValueError):
+    """A job's inputs are invalid (a user-readable message; an HTTP 422)."""
+
+
+class JobNotFoundError(LookupError):
+    """No job subject (or a row it names: dataset version, vehicle...) with that id."""
+
+
+def get_subject(session: Session, model: type[T], row_id: int, what: str) -> T:
+    """Return the ``model`` row ``row_id`` (a campaign, an estimation...); else `JobNotFoundError`.
+
+    ``what`` names the kind in the message: ``"no campaign 7"``.
+    """
+    row = session.get(model, row_id)
+    if row is None:
+        raise JobNotFoundError(f"no {what} {row_id}")
+    return row
 
 
 def _finish(session: Session, job_id: int, status: JobStatus, **values: object) -> bool:
@@ -89,6 +113,36 @@ def mark_cancelled(session: Session, job_id: int) -> bool:
     return _finish(session, job_id, JobStatus.CANCELLED)
 
 
+def cancel(session: Session, job_id: int | None, what: str, error: type[JobStateError]) -> Job:
+    """Request the cancel of the job ``job_id`` of ``what`` (e.g. "campaign 3") and commit.
+
+    Raises
+    ------
+    JobStateError
+        As ``error`` (the kind's own subclass): ``what`` has no job, or it has finished.
+    """
+    job = session.get(Job, job_id) if job_id is not None else None
+    if job is None:
+        raise error(f"{what} has no job")
+    try:
+        request_cancel(session, job)
+    except JobStateError as exc:
+        raise error(f"{what}: {exc}") from None
+    session.commit()
+    session.refresh(job)
+    return job
+
+
+def mark_failed_of(session: Session, model: Any, row_id: int, error: str) -> bool:
+    """Fail the job of row ``row_id`` of ``model`` with ``error`` (no-op if it has finished).
+
+    ``model`` is a table with a ``job_id`` (a campaign, an estimation). Returns whether the
+    job was failed by this call.
+    """
+    job_id = session.scalar(select(model.job_id).where(model.id == row_id))
+    return job_id is not None and mark_failed(session, int(job_id), error)
+
+
 def request_cancel(session: Session, job: Job) -> None:
     """Set the job's cooperative cancel flag (workers check it between situations).
 
@@ -109,8 +163,3 @@ def request_cancel(session: Session, job: Job) -> None:
     )
     if job.status == JobStatus.QUEUED.value and job.started_at is None:
         mark_cancelled(session, job.id)
-
-
-def is_stale(moment: datetime | None, now: datetime, stale_after_s: float) -> bool:
-    """Return whether ``moment`` (a last sign of life) is missing or older than the threshold."""
-    return moment is None or (now - moment).total_seconds() > stale_after_s

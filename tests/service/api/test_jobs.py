@@ -61,3 +61,65 @@ def test_admin_lists_jobs_with_their_campaign_and_filters(
     assert_problem(client.get("/api/v1/jobs/999999999", headers=admin.headers), 404, "no job")
     assert_problem(client.get("/api/v1/jobs?status=asleep", headers=admin.headers), 422)
     assert_problem(client.get("/api/v1/jobs", headers=engineer.headers), 403)
+
+
+def test_owner_reads_own_job_others_get_404(
+    client: StrictClient,
+    admin: Actor,
+    engineer: Actor,
+    other_engineer: Actor,
+    viewer: Actor,
+    engine: Engine,
+    settings: Settings,
+) -> None:
+    campaign_id, job_id = _queued_campaign(engine, settings, engineer.id)
+    with Session(engine) as session:  # a system job (no owner), as the reaper makes them
+        system = Job(kind="aggregation", owner_id=None)
+        session.add(system)
+        session.commit()
+        system_id = system.id
+
+    mine = client.get(f"/api/v1/jobs/{job_id}", headers=engineer.headers)
+    assert mine.status_code == 200
+    body = mine.json()
+    assert body["id"] == job_id and body["owner_id"] == engineer.id
+    assert body["subject"] == {"collection": "campaigns", "id": campaign_id}
+    assert body["campaign_id"] == campaign_id and body["status"] == "queued"
+    # The subject is where the job's own resource lives.
+    assert client.get(f"/api/v1/campaigns/{campaign_id}", headers=engineer.headers).is_success
+
+    # Anyone else: the same 404 as for an id that does not exist, so ids reveal nothing.
+    missing = assert_problem(
+        client.get("/api/v1/jobs/999999999", headers=other_engineer.headers), 404
+    )
+    for actor in (other_engineer, viewer):
+        other = assert_problem(client.get(f"/api/v1/jobs/{job_id}", headers=actor.headers), 404)
+        assert other["detail"] == f"no job {job_id}"
+        assert missing["detail"] == "no job 999999999"
+        assert_problem(client.get(f"/api/v1/jobs/{system_id}", headers=engineer.headers), 404)
+    assert_problem(client.get(f"/api/v1/jobs/{job_id}"), 401)
+
+    # Admins read every job, with or without an owner.
+    assert client.get(f"/api/v1/jobs/{job_id}", headers=admin.headers).json() == body
+    sys_body = client.get(f"/api/v1/jobs/{system_id}", headers=admin.headers).json()
+    assert sys_body["owner_id"] is None and sys_body["subject"] is None
+    # The list stays admin-only, and shows the same subject.
+    assert_problem(client.get("/api/v1/jobs", headers=engineer.headers), 403)
+    listed = client.get(f"/api/v1/jobs?owner_id={engineer.id}", headers=admin.headers).json()
+    assert [j["subject"] for j in listed["items"]] == [body["subject"]]
+
+
+def test_job_views_import_no_domain() -> None:
+    # The generic job views find a job's subject through the foreign keys to ``jobs``.
+    import ast
+    from pathlib import Path
+
+    import roadload_service.jobs.views as views
+
+    tree = ast.parse(Path(views.__file__).read_text(encoding="utf-8"))
+    imported = {
+        node.module for node in ast.walk(tree) if isinstance(node, ast.ImportFrom) and node.module
+    } | {a.name for node in ast.walk(tree) if isinstance(node, ast.Import) for a in node.names}
+    domains = ("campaigns", "estimations", "measurements", "datasets", "vehicles")
+    assert not [m for m in imported if any(f"roadload_service.{d}" in m for d in domains)]
+    assert {t.name for t in views.subject_tables()} >= {"campaigns", "estimations"}

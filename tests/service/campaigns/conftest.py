@@ -14,7 +14,7 @@ import pytest
 from fastapi import FastAPI
 from sqlalchemy import select
 
-from roadload_service.campaigns import service
+from roadload_service.campaigns import flows
 from roadload_service.campaigns.models import Campaign
 from roadload_service.settings import Settings
 from tests.service.api import conftest as api
@@ -51,7 +51,7 @@ def run_inline(app: FastAPI, settings: Settings) -> Callable[[int], None]:
             chunks = session.scalar(select(Campaign.chunk_count).where(Campaign.id == campaign_id))
         assert chunks is not None
         for index in range(chunks):
-            service.run_chunk(factory, settings, campaign_id, index)
-        service.aggregate(factory, settings, campaign_id)
+            flows.run_chunk(factory, settings, campaign_id, index)
+        flows.aggregate(factory, settings, campaign_id)
 
     return run

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import csv
-import dataclasses
 import io
 import json
 import threading
@@ -17,7 +16,7 @@ from fastapi import FastAPI
 from sqlalchemy import Engine, event
 
 import roadload
-from roadload_service.campaigns import service
+from roadload_service.campaigns import flows
 from roadload_service.campaigns.schemas import CAMPAIGN_SETTING_NAMES
 from roadload_service.settings import Settings
 from tests.service.api.conftest import Actor, StrictClient, assert_problem
@@ -51,11 +50,6 @@ def results(client: StrictClient, actor: Actor, campaign_id: int) -> dict[str, A
     assert response.status_code == 200, response.text
     doc: dict[str, Any] = response.json()
     return doc
-
-
-def test_request_schema_lists_every_setting() -> None:
-    fields = tuple(f.name for f in dataclasses.fields(roadload.CampaignSettings))
-    assert fields == CAMPAIGN_SETTING_NAMES
 
 
 def test_create_run_and_results_equal_the_library(
@@ -251,7 +245,7 @@ def test_list_items_equal_single_reads_in_a_bounded_number_of_queries(
     factory = app.state.sessionmaker
     done = run_campaign(client, engineer, run_inline)
     partial = create(client, engineer)  # one of its two chunks stored: progress 0.5
-    service.run_chunk(factory, settings, partial["id"], 0)
+    flows.run_chunk(factory, settings, partial["id"], 0)
     queued = [create(client, engineer) for _ in range(3)]
     ids = [c["id"] for c in (*reversed(queued), partial, done)]
 

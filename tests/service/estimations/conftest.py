@@ -2,7 +2,7 @@
 
 The embedded broker (``sqla+sqlite`` in the data directory) is real: starting an estimation
 sends its task there. Nothing consumes it here; tests run the task body in-process with
-`roadload_service.estimations.service.run_estimation`, the function the worker calls.
+`roadload_service.estimations.flows.run_estimation`, the function the worker calls.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import pytest
 from fastapi import FastAPI
 
 from roadload import reference_document
-from roadload_service.estimations import service
+from roadload_service.estimations import flows
 from roadload_service.settings import Settings
 from tests.service.api import conftest as api
 from tests.service.api.conftest import Actor, StrictClient
@@ -76,6 +76,6 @@ def run(app: FastAPI, settings: Settings) -> Any:
     """Return a function running an estimation's task body in-process."""
 
     def run_one(estimation_id: int) -> None:
-        service.run_estimation(app.state.sessionmaker, settings, estimation_id)
+        flows.run_estimation(app.state.sessionmaker, settings, estimation_id)
 
     return run_one

@@ -19,10 +19,11 @@ from sqlalchemy.orm import Session
 
 from roadload import read_opencrg
 from roadload_service.audit.models import AuditEntry
-from roadload_service.campaigns import service as campaigns
-from roadload_service.estimations import service
+from roadload_service.campaigns import scheduled as campaign_kind
+from roadload_service.estimations import flows, service
+from roadload_service.estimations import scheduled as estimation_kind
 from roadload_service.estimations.models import Estimation
-from roadload_service.jobs.models import Job
+from roadload_service.jobs.models import Job, JobUnit
 from roadload_service.settings import Settings
 from tests.service.api.conftest import Actor, StrictClient, assert_problem
 
@@ -137,7 +138,12 @@ def test_upload_estimate_accept_and_build_a_version(
     city = version["dataset"]["road_types"]["city"]
     s0 = [client.get(f"{ESTIMATIONS}/{i}", headers=viewer.headers).json()["s0_m3"] for i in ids]
     assert city["S0_mean"] == pytest.approx(sum(s0) / 2)
-    assert city["S0_std"] == pytest.approx(abs(s0[0] - s0[1]) / 2**0.5)
+    # Two drives are too few for a standard deviation (5 needed): the stds are version 1's.
+    assert [(k["road_type"], k["statistics"]) for k in version["evidence"]["kept"]] == [
+        ("city", ["S0_std", "theta_std", "speed_std"])
+    ]
+    assert "2 drives; at least 5 are needed" in version["evidence"]["message"]
+    assert version["evidence"]["message"] in version["source"]
     assert city["speed_mean"] == pytest.approx(50.0, rel=0.02)
     truth = sum(r.s0_true_m3 for r in recs) / 2
     assert abs(city["S0_mean"] / truth - 1) < S0_TOLERANCE
@@ -146,6 +152,8 @@ def test_upload_estimate_accept_and_build_a_version(
     before = first.json()["dataset"]
     assert version["dataset"]["road_types"]["highway"] == before["road_types"]["highway"]
     assert version["dataset"]["usage_percent"] == before["usage_percent"]
+    for std in ("S0_std", "theta_std", "speed_std"):
+        assert city[std] == before["road_types"]["city"][std]
     assert city["S0_mean"] != before["road_types"]["city"]["S0_mean"]
 
     audit = client.get("/api/v1/audit", params={"limit": 200}, headers=admin.headers).json()
@@ -241,15 +249,16 @@ def test_reaper_sends_the_never_sent_reruns_the_stale_and_fails_the_exhausted(
         never_sent = row.id
     with factory() as session:
         assert _job(session, never_sent).sent_at is None
-    campaigns_before = campaigns.reap(factory, settings, stale_after_s=0.0)
-    report = service.reap(factory, settings, stale_after_s=0.0)
+    campaigns_before = campaign_kind.reap(factory, settings, stale_after_s=0.0)
+    report = estimation_kind.reap(factory, settings, stale_after_s=0.0)
     assert report["estimations_sent"] >= 1
     with factory() as session:
         job = _job(session, never_sent)
-        assert job.sent_at is not None and job.celery_task_id is not None
+        unit = session.scalar(select(JobUnit).where(JobUnit.job_id == job.id))
+        assert job.sent_at is not None and unit is not None and unit.celery_task_id is not None
     # The campaigns' reaper does not see estimation jobs: its report is unchanged by them.
     assert (
-        campaigns.reap(factory, settings, stale_after_s=0.0)["campaigns"]
+        campaign_kind.reap(factory, settings, stale_after_s=0.0)["campaigns"]
         == campaigns_before["campaigns"]
     )
 
@@ -257,9 +266,9 @@ def test_reaper_sends_the_never_sent_reruns_the_stale_and_fails_the_exhausted(
     with factory() as session:
         job = _job(session, never_sent)
         session.execute(
-            update(Estimation)
-            .where(Estimation.id == never_sent)
-            .values(attempt_started_at=job.sent_at)
+            update(JobUnit)
+            .where(JobUnit.job_id == job.id)
+            .values(started_at=job.sent_at, heartbeat_at=job.sent_at, attempts=1)
         )
         session.execute(
             update(Job)
@@ -267,12 +276,12 @@ def test_reaper_sends_the_never_sent_reruns_the_stale_and_fails_the_exhausted(
             .values(status="running", attempts=1, heartbeat_at=job.sent_at)
         )
         session.commit()
-    service.reap(factory, settings, stale_after_s=0.0)
+    estimation_kind.reap(factory, settings, stale_after_s=0.0)
     with factory() as session:
         job = _job(session, never_sent)
         assert job.status == "running" and job.attempts == 1
         # The re-sent message runs it to the end, counting a second attempt.
-    service.run_estimation(factory, settings, never_sent, stale_after_s=0.0, delivery_id="second")
+    flows.run_estimation(factory, settings, never_sent, stale_after_s=0.0, delivery_id="second")
     with factory() as session:
         job = _job(session, never_sent)
         assert job.status == "succeeded" and job.attempts == 2
@@ -285,8 +294,11 @@ def test_reaper_sends_the_never_sent_reruns_the_stale_and_fails_the_exhausted(
         exhausted = row.id
         job = _job(session, exhausted)
         session.execute(update(Job).where(Job.id == job.id).values(attempts=job.max_attempts))
+        session.execute(
+            update(JobUnit).where(JobUnit.job_id == job.id).values(attempts=job.max_attempts)
+        )
         session.commit()
-    service.reap(factory, settings, stale_after_s=0.0)
+    estimation_kind.reap(factory, settings, stale_after_s=0.0)
     got = client.get(f"{ESTIMATIONS}/{exhausted}", headers=engineer.headers).json()
     assert got["status"] == "failed" and "did not finish in 3 attempts" in got["error"]
 
@@ -298,14 +310,10 @@ def test_a_duplicate_message_is_dropped_while_the_first_attempt_is_alive(
     rec = _recording(11, 40.0)
     m = upload(client, engineer, rec.content, metadata={"channel_map": CHANNEL_MAP}).json()
     est = _start(client, engineer, m["id"])
-    with factory() as session:
-        start = service._start_attempt(
-            session, settings, est["id"], delivery_id="first", stale_after_s=60.0
-        )
-        assert start is not None
-        session.commit()
+    start = flows.start(factory, est["id"], delivery_id="first", stale_after_s=60.0)
+    assert start is not None
     # Another message while "first" beats: nothing runs, no attempt counted.
-    service.run_estimation(factory, settings, est["id"], stale_after_s=60.0, delivery_id="dup")
+    flows.run_estimation(factory, settings, est["id"], stale_after_s=60.0, delivery_id="dup")
     with factory() as session:
         job = _job(session, est["id"])
         assert job.status == "running" and job.attempts == 1
