@@ -6,8 +6,6 @@ roadload_service.app:create_app --factory`` serves one from the environment.
 
 from __future__ import annotations
 
-import importlib
-import importlib.util
 from collections.abc import AsyncIterator, Callable, Iterator
 from contextlib import asynccontextmanager
 from dataclasses import dataclass
@@ -20,49 +18,41 @@ from sqlalchemy import Engine
 
 from roadload_service.api.bodies import BodyLimitMiddleware
 from roadload_service.api.errors import install_problem_handlers
+from roadload_service.api.health import router as health_router
 from roadload_service.api.idempotency import install_idempotency
 from roadload_service.api.limits import install_limits
 from roadload_service.api.timing import ServerTimingMiddleware
+from roadload_service.audit import views as audit_views
+from roadload_service.auth import admin_views as auth_admin_views
+from roadload_service.auth import deps as auth_deps
+from roadload_service.auth import views as auth_views
+from roadload_service.campaigns import views as campaigns_views
+from roadload_service.datasets import views as datasets_views
 from roadload_service.db import create_db_engine, read_only, session_factory
+from roadload_service.estimations import views as estimations_views
 from roadload_service.frontend import mount_frontend
+from roadload_service.jobs import views as jobs_views
+from roadload_service.measurements import sandbox
+from roadload_service.measurements import views as measurements_views
+from roadload_service.metrics import views as metrics_views
 from roadload_service.settings import Settings, get_settings
+from roadload_service.vehicles import views as vehicles_views
 
 API_PREFIX = "/api/v1"
 
-ROUTERS: list[str] = [
-    "roadload_service.auth.views:router",
-    "roadload_service.auth.admin_views:router",
-    "roadload_service.audit.views:router",
-    "roadload_service.datasets.views:router",
-    "roadload_service.vehicles.views:router",
-    "roadload_service.measurements.views:router",
-    "roadload_service.campaigns.views:router",
-    "roadload_service.jobs.views:router",
-    "roadload_service.estimations.views:router",
-]
-"""Routers included under `API_PREFIX`, as ``"module:attribute"``, in this order."""
-
-OPTIONAL_ROUTERS: frozenset[str] = frozenset(
-    {"roadload_service.campaigns.views:router", "roadload_service.jobs.views:router"}
+ROUTERS: tuple[APIRouter, ...] = (
+    auth_views.router,
+    auth_admin_views.router,
+    audit_views.router,
+    datasets_views.router,
+    vehicles_views.router,
+    measurements_views.router,
+    campaigns_views.router,
+    jobs_views.router,
+    estimations_views.router,
+    estimations_views.regions_router,
 )
-"""Routers skipped while their module does not exist yet, so a domain's views land on their own
-schedule. Any other missing router, and any module that fails to import, is an error."""
-
-
-def _load_router(spec: str) -> APIRouter | None:
-    module_name, _, attribute = spec.partition(":")
-    try:
-        found = importlib.util.find_spec(module_name)
-    except ModuleNotFoundError:  # the parent package is missing
-        found = None
-    if found is None:
-        if spec in OPTIONAL_ROUTERS:
-            return None
-        raise ModuleNotFoundError(f"router module {module_name} not found")
-    router = getattr(importlib.import_module(module_name), attribute or "router")
-    if not isinstance(router, APIRouter):
-        raise TypeError(f"{spec} is not a fastapi.APIRouter")
-    return router
+"""Routers included under `API_PREFIX`, in this order."""
 
 
 STREAMED_UPLOADS: frozenset[tuple[str, str]] = frozenset({("POST", f"{API_PREFIX}/measurements")})
@@ -91,8 +81,6 @@ def create_app(settings: Settings | None = None, *, engine: Engine | None = None
         ``app.state.read_sessionmaker`` (for requests that only read);
         OpenAPI at ``/openapi.json`` and ``/docs``.
     """
-    from roadload_service.api.health import router as health_router
-
     settings = settings if settings is not None else get_settings()
     own_engine = engine is None
     engine = engine if engine is not None else create_db_engine(settings)
@@ -102,6 +90,8 @@ def create_app(settings: Settings | None = None, *, engine: Engine | None = None
         # The sync views run in AnyIO's default thread pool (40 threads); see
         # Settings.api_threads for why this process uses fewer.
         anyio.to_thread.current_default_thread_limiter().total_tokens = settings.api_threads
+        # An upload's parser process is started ahead of the first upload (a second's imports).
+        sandbox.get_pool().prestart()
         yield
         if own_engine:  # a shared engine belongs to whoever passed it
             engine.dispose()
@@ -115,7 +105,9 @@ def create_app(settings: Settings | None = None, *, engine: Engine | None = None
         openapi_url="/openapi.json",
         redoc_url=None,
     )
-    app.add_middleware(BodyLimitMiddleware, exempt=_streams_its_body)
+    app.add_middleware(
+        BodyLimitMiddleware, authenticate=auth_deps.authenticate, exempt=_streams_its_body
+    )
     # Outside every other middleware but CORS: the time it reports covers all of them.
     app.add_middleware(ServerTimingMiddleware)
     if settings.cors_origins:
@@ -140,10 +132,10 @@ def create_app(settings: Settings | None = None, *, engine: Engine | None = None
     install_idempotency(app)
     install_limits(app, settings)
     app.include_router(health_router)
-    for spec in ROUTERS:
-        router = _load_router(spec)
-        if router is not None:
-            app.include_router(router, prefix=API_PREFIX)
+    # Outside /api/v1: a scrape target, not part of the versioned API (see metrics.py).
+    app.include_router(metrics_views.router)
+    for router in ROUTERS:
+        app.include_router(router, prefix=API_PREFIX)
     mount_frontend(app)  # last: its /static mount must not shadow an API route
     return app
 

@@ -147,10 +147,10 @@ def test_registered_in_the_console_script() -> None:
 def test_register_on_a_fresh_parser() -> None:
     import argparse
 
-    from roadload_cli.main import _Parser
+    from roadload_cli.parsing import Parser
 
-    parser = _Parser(prog="roadload")
-    register(parser.add_subparsers(dest="command", required=True, parser_class=_Parser))
+    parser = Parser(prog="roadload")
+    register(parser.add_subparsers(dest="command", required=True, parser_class=Parser))
     args = parser.parse_args(["serve", "--workers", "3", "--port", "9000"])
     assert (args.workers, args.port, args.host, args.data_dir) == (
         3,
@@ -388,7 +388,7 @@ def test_a_failure_while_replacing_puts_the_old_data_back(
     capsys: pytest.CaptureFixture[str],
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    import roadload_service.ops as ops
+    import roadload_service.restore as ops
 
     archive = tmp_path / "backup.tar.gz"
     run_ok(["backup", "--out", str(archive)], capsys)
@@ -528,7 +528,7 @@ def test_postgres_failed_restore_keeps_the_old_data(
     capsys: pytest.CaptureFixture[str],
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    import roadload_service.ops as ops
+    import roadload_service.restore as ops
 
     src, _ = pg_urls
     monkeypatch.setenv("ROADLOAD_DATABASE_URL", src)
@@ -962,3 +962,86 @@ def test_serve_holds_its_data_dir_and_dies_with_its_worker(tmp_path: Path, procs
     )
     assert done.returncode == 0, done.stderr
     assert users(Settings(data_dir=data)).keys() >= {"admin"}
+
+
+def test_db_sweep_purges_idempotency_keys_past_their_retention(
+    env: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from datetime import UTC, datetime, timedelta
+
+    from roadload_service.api.idempotency import KEY_TTL
+    from roadload_service.api.models import IdempotencyKey
+
+    run_ok(["db", "upgrade", "--seed"], capsys)
+    engine = create_db_engine(settings_now())
+    now = datetime.now(UTC)
+    try:
+        with session_factory(engine)() as session:
+            admin = session.scalar(select(User).where(User.username == "admin"))
+            assert admin is not None
+            for key, age in (("old", KEY_TTL + timedelta(minutes=1)), ("young", timedelta(0))):
+                session.add(
+                    IdempotencyKey(
+                        user_id=admin.id,
+                        key=key,
+                        route="POST /api/v1/vehicles",
+                        fingerprint="0" * 64,
+                        status_code=201,
+                        created_at=now - age,
+                    )
+                )
+            session.commit()
+        out = run_ok(["db", "sweep"], capsys)
+        assert "1 idempotency_keys" in out.splitlines()[0], out
+        with session_factory(engine)() as session:
+            assert set(session.scalars(select(IdempotencyKey.key))) == {"young"}
+    finally:
+        engine.dispose()
+
+
+@pytest.mark.slow
+def test_serve_creates_private_files_and_directories(tmp_path: Path, procs: Procs) -> None:
+    # Issue 10: roadload.db (password and key hashes), the broker and uploads were
+    # world-readable. A data directory an older version left 0755 is tightened too.
+    import stat
+
+    import httpx
+
+    data = tmp_path / "data"
+    data.mkdir(mode=0o755)
+    os.chmod(data, 0o755)
+    cache = os.environ.get("NUMBA_CACHE_DIR") or str(tmp_path / "numba")
+    port = free_port()
+    base = f"http://127.0.0.1:{port}"
+    log = tmp_path / "serve.log"
+    serve = _start_serve(
+        procs, data, log, port, NUMBA_CACHE_DIR=cache, ROADLOAD_ADMIN_PASSWORD=ADMIN_PASSWORD
+    )
+    wait_for("the celery worker", lambda: _celery_child(serve.pid), 60)
+    status, body = http(
+        "POST", base + "/api/v1/auth/token", {"username": "admin", "password": ADMIN_PASSWORD}
+    )
+    assert status == 200, status
+    content = b"t,a\ns,g\n" + b"".join(f"{k / 100},1\n".encode() for k in range(40))
+    with httpx.Client(base_url=base, timeout=30) as client:
+        response = client.post(
+            "/api/v1/measurements",
+            files={"file": ("drive.csv", content, "application/octet-stream")},
+            data={"metadata": "{}"},
+            headers={"Authorization": f"Bearer {body['access_token']}"},
+        )
+    assert response.status_code == 201, response.text
+    _stop_serve(serve, signal.SIGTERM, procs, log)
+
+    entries = [data, *data.rglob("*")]
+    names = {p.relative_to(data).as_posix() for p in entries}
+    assert {"roadload.db", "broker.sqlite", "measurements"} <= names, names
+    readable = {
+        p.relative_to(data).as_posix(): oct(stat.S_IMODE(p.stat().st_mode))
+        for p in entries
+        if stat.S_IMODE(p.stat().st_mode) & 0o077
+    }
+    assert readable == {}, readable
+    assert stat.S_IMODE(data.stat().st_mode) == 0o700
+    uploads = [p for p in (data / "measurements").iterdir() if p.is_file()]
+    assert uploads and all(stat.S_IMODE(p.stat().st_mode) == 0o600 for p in uploads)
