@@ -1,6 +1,9 @@
 """Campaign settings: every open choice of the method, by its canonical name.
 
 The same names are used in result.json ``settings``, in API bodies and, with dashes, as CLI flags.
+Each field of `CampaignSettings` carries its `SettingInfo` (what it is, its unit, its static
+bounds) in the dataclass field metadata: the validation here, the service's request schema and
+the CLI's flags and help are all derived from it, so a new setting is declared once, here.
 """
 
 from __future__ import annotations
@@ -9,20 +12,159 @@ import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal
 
 from roadload._situations import CRITERIA, DEFAULT_CRITERIA
 
 USAGE_MODELS = ("dirichlet", "survey")
+
+SETTING_INFO_KEY = "roadload.setting"
+"""Key of a `SettingInfo` in the metadata of a `CampaignSettings` field."""
+
+SettingKind = Literal["int", "float", "float_pair", "choice", "names"]
 
 
 class SettingsError(ValueError):
     """A campaign setting is missing, of the wrong type or out of range."""
 
 
+def _finite(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _whole(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _number(v: float) -> str:
+    return str(int(v)) if float(v).is_integer() else format(v, "g")
+
+
+@dataclass(frozen=True)
+class SettingInfo:
+    """What one campaign setting is: the declaration its validation, API field and CLI flag use.
+
+    Attributes
+    ----------
+    help : str
+        One line saying what the setting is (without its unit or default).
+    kind : {"int", "float", "float_pair", "choice", "names"}
+        A whole number, a finite number, two increasing numbers, one of `choices`, or a
+        non-empty list of distinct `choices`.
+    unit : str or None
+        Unit of the value, e.g. ``"km"``; None for a pure number.
+    ge, gt, le, lt : float or None
+        Static bounds (>=, >, <=, <) of the value, or of each number of a ``float_pair``.
+        Rules across settings (the Nyquist edge, a section of ten steps, a profile of one
+        section) are in `CampaignSettings.validate`.
+    choices : tuple of str
+        The allowed names of a ``choice`` or ``names`` setting.
+    none_means : str or None
+        When not None the setting may be None, which means this (resolved against the
+        region's dataset by `CampaignSettings.resolved`).
+    requirement_text : str or None
+        The phrase of the error message when it differs from the one derived from the bounds.
+    """
+
+    help: str
+    kind: SettingKind
+    unit: str | None = None
+    ge: float | None = None
+    gt: float | None = None
+    le: float | None = None
+    lt: float | None = None
+    choices: tuple[str, ...] = ()
+    none_means: str | None = None
+    requirement_text: str | None = None
+
+    def accepts(self, value: Any) -> bool:
+        """Return whether ``value`` has this setting's type and lies within its static bounds."""
+        if value is None:
+            return self.none_means is not None
+        if self.kind == "int":
+            return _whole(value) and self._within(value)
+        if self.kind == "float":
+            return _finite(value) and self._within(value)
+        if self.kind == "float_pair":
+            return (
+                isinstance(value, tuple)
+                and len(value) == 2
+                and all(_finite(v) and self._within(v) for v in value)
+                and value[0] < value[1]
+            )
+        if self.kind == "choice":
+            return value in self.choices
+        return (  # names
+            isinstance(value, tuple)
+            and len(value) >= 1
+            and all(v in self.choices for v in value)
+            and len(set(value)) == len(value)
+        )
+
+    def _within(self, v: float) -> bool:
+        return (
+            (self.ge is None or v >= self.ge)
+            and (self.gt is None or v > self.gt)
+            and (self.le is None or v <= self.le)
+            and (self.lt is None or v < self.lt)
+        )
+
+    def requirement(self) -> str:
+        """Return what a valid value is, as the error message says it ("a positive number")."""
+        if self.requirement_text is not None:
+            return self.requirement_text
+        if self.kind == "choice":
+            return f"one of {', '.join(self.choices)}"
+        if self.kind == "names":
+            return f"distinct names among {', '.join(self.choices)}"
+        if self.kind == "float_pair":
+            return "two increasing positive numbers" if self.gt == 0 else "two increasing numbers"
+        noun = "a whole number" if self.kind == "int" else "a number"
+        bounds = [
+            (op, b)
+            for op, b in ((">=", self.ge), (">", self.gt), ("<=", self.le), ("<", self.lt))
+            if b is not None
+        ]
+        ops = [op for op, _ in bounds]
+        if ops == [">"] and self.gt == 0:
+            return "a positive number" if self.kind == "float" else "a positive whole number"
+        if ops == [">=", "<="]:
+            low, high = _number(bounds[0][1]), _number(bounds[1][1])
+            return (
+                f"{noun} from {low} to {high}"
+                if self.kind == "int"
+                else f"{noun} in [{low}, {high}]"
+            )
+        if ops == [">", "<"]:
+            return f"{noun} strictly between {_number(bounds[0][1])} and {_number(bounds[1][1])}"
+        if not bounds:
+            return noun if self.kind == "int" else "a finite number"
+        return f"{noun} " + " and ".join(f"{op} {_number(b)}" for op, b in bounds)
+
+    def described(self) -> str:
+        """Return the help text with its unit: ``"L, length of each simulated profile, km"``."""
+        return f"{self.help}, {self.unit}" if self.unit else self.help
+
+
+@dataclass(frozen=True)
+class DeclaredSetting:
+    """One field of `CampaignSettings`: its canonical name, its default and its `SettingInfo`."""
+
+    name: str
+    default: Any
+    info: SettingInfo
+
+
+def _info(help: str, kind: SettingKind, **more: Any) -> dict[str, SettingInfo]:
+    """Return the field metadata declaring one setting (see `SettingInfo`)."""
+    return {SETTING_INFO_KEY: SettingInfo(help, kind, **more)}
+
+
 @dataclass(frozen=True)
 class CampaignSettings:
     """Settings of a simulated campaign and of the population built from it.
+
+    Every field declares its `SettingInfo` in its metadata (`declared_settings` lists them).
 
     Attributes
     ----------
@@ -64,88 +206,116 @@ class CampaignSettings:
         Two-sided level of the bootstrap percentile intervals.
     """
 
-    simulations_per_situation: int = 50
-    profile_length_km: float = 20.0
-    virtual_customers: int | None = None
-    mileage_km: float = 200_000.0
-    speed_correlation: float = 0.8
-    basquin_beta: float = 6.0
-    spatial_step_m: float = 0.05
-    band_per_m: tuple[float, float] = (0.01, 10.0)
-    section_length_m: float = 200.0
-    theta_min: float = 0.2
-    speed_min_kmh: float = 5.0
-    usage_model: str | None = None
-    usage_concentration: float = 20.0
-    criteria: tuple[str, ...] = field(default=DEFAULT_CRITERIA)
-    design_quantile: float = 0.99
-    bootstrap_replicates: int = 1000
-    confidence_level: float = 0.95
+    simulations_per_situation: int = field(
+        default=50,
+        metadata=_info("N, simulated customers (each drives all 15 situations)", "int", ge=1),
+    )
+    profile_length_km: float = field(
+        default=20.0,
+        metadata=_info("L, length of each simulated profile", "float", unit="km", gt=0),
+    )
+    virtual_customers: int | None = field(
+        default=None,
+        metadata=_info("M, population size", "int", ge=1, none_means="the region's survey size"),
+    )
+    mileage_km: float = field(
+        default=200_000.0, metadata=_info("target life mileage", "float", unit="km", gt=0)
+    )
+    speed_correlation: float = field(
+        default=0.8,
+        metadata=_info("correlation between one customer's situation speeds", "float", ge=0, le=1),
+    )
+    basquin_beta: float = field(
+        default=6.0,
+        metadata=_info("exponent of the pseudo-damage sum n * range^beta", "float", gt=0),
+    )
+    spatial_step_m: float = field(
+        default=0.05,
+        metadata=_info("spatial step of generated profiles", "float", unit="m", gt=0),
+    )
+    band_per_m: tuple[float, float] = field(
+        default=(0.01, 10.0),
+        metadata=_info(
+            "spatial-frequency band of generated profiles (two numbers)",
+            "float_pair",
+            unit="1/m",
+            gt=0,
+        ),
+    )
+    section_length_m: float = field(
+        default=200.0,
+        metadata=_info(
+            "length of a stationary road section (at least 10 spatial steps)",
+            "float",
+            unit="m",
+            gt=0,
+            requirement_text="a number of at least 10 spatial steps",
+        ),
+    )
+    theta_min: float = field(
+        default=0.2, metadata=_info("draws of theta below it are redrawn", "float", gt=0)
+    )
+    speed_min_kmh: float = field(
+        default=5.0,
+        metadata=_info(
+            "speed vectors with a component below it are redrawn", "float", unit="km/h", gt=0
+        ),
+    )
+    usage_model: str | None = field(
+        default=None,
+        metadata=_info(
+            "how each virtual customer's usage is drawn",
+            "choice",
+            choices=USAGE_MODELS,
+            none_means="survey when the dataset has survey rows, else dirichlet",
+        ),
+    )
+    usage_concentration: float = field(
+        default=20.0, metadata=_info("alpha0 of the Dirichlet usage model", "float", gt=0)
+    )
+    criteria: tuple[str, ...] = field(
+        default=DEFAULT_CRITERIA,
+        metadata=_info("pseudo-damage criteria", "names", choices=CRITERIA),
+    )
+    design_quantile: float = field(
+        default=0.99,
+        metadata=_info("population quantile that sets the durability target", "float", gt=0, lt=1),
+    )
+    bootstrap_replicates: int = field(
+        default=1000,
+        metadata=_info("replicates of the bootstrap intervals", "int", ge=10, le=100_000),
+    )
+    confidence_level: float = field(
+        default=0.95,
+        metadata=_info("two-sided level of the bootstrap intervals", "float", gt=0, lt=1),
+    )
 
     def __post_init__(self) -> None:
         self.validate()
 
     # -- validation -------------------------------------------------------------------------
     def validate(self) -> None:
-        """Check every setting; raise `SettingsError` naming the first bad one."""
+        """Check every setting; raise `SettingsError` naming the first bad one.
+
+        First each setting on its own against its declaration (type and static bounds), in
+        declaration order; then the rules across settings.
+        """
 
         def need(ok: bool, name: str, what: str) -> None:
             if not ok:
                 value = getattr(self, name)
                 raise SettingsError(f"{name} must be {what} (got {value!r})")
 
-        def finite(v: Any) -> bool:
-            return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
-
-        def whole(v: Any) -> bool:
-            return isinstance(v, int) and not isinstance(v, bool)
-
-        need(
-            whole(self.simulations_per_situation) and self.simulations_per_situation >= 1,
-            "simulations_per_situation",
-            "a whole number >= 1",
-        )
-        need(
-            finite(self.profile_length_km) and self.profile_length_km > 0,
-            "profile_length_km",
-            "a positive number",
-        )
-        need(
-            self.virtual_customers is None
-            or (whole(self.virtual_customers) and self.virtual_customers >= 1),
-            "virtual_customers",
-            "a whole number >= 1",
-        )
-        need(finite(self.mileage_km) and self.mileage_km > 0, "mileage_km", "a positive number")
-        need(
-            finite(self.speed_correlation) and 0.0 <= self.speed_correlation <= 1.0,
-            "speed_correlation",
-            "a number in [0, 1]",
-        )
-        need(
-            finite(self.basquin_beta) and self.basquin_beta > 0, "basquin_beta", "a positive number"
-        )
-        need(
-            finite(self.spatial_step_m) and self.spatial_step_m > 0,
-            "spatial_step_m",
-            "a positive number",
-        )
+        for s in declared_settings(type(self)):
+            need(s.info.accepts(getattr(self, s.name)), s.name, s.info.requirement())
         band = self.band_per_m
-        need(
-            isinstance(band, tuple)
-            and len(band) == 2
-            and all(finite(b) for b in band)
-            and 0 < band[0] < band[1],
-            "band_per_m",
-            "two increasing positive numbers",
-        )
         need(
             band[1] <= 0.5 / self.spatial_step_m * (1 + 1e-12),
             "band_per_m",
             f"at most the Nyquist frequency {0.5 / self.spatial_step_m:g} 1/m at its upper edge",
         )
         need(
-            finite(self.section_length_m) and self.section_length_m >= 10 * self.spatial_step_m,
+            self.section_length_m >= 10 * self.spatial_step_m,
             "section_length_m",
             "a number of at least 10 spatial steps",
         )
@@ -153,46 +323,6 @@ class CampaignSettings:
             self.profile_length_km * 1000.0 >= self.section_length_m,
             "profile_length_km",
             "at least one section long",
-        )
-        need(finite(self.theta_min) and self.theta_min > 0, "theta_min", "a positive number")
-        need(
-            finite(self.speed_min_kmh) and self.speed_min_kmh > 0,
-            "speed_min_kmh",
-            "a positive number",
-        )
-        need(
-            self.usage_model is None or self.usage_model in USAGE_MODELS,
-            "usage_model",
-            f"one of {', '.join(USAGE_MODELS)}",
-        )
-        need(
-            finite(self.usage_concentration) and self.usage_concentration > 0,
-            "usage_concentration",
-            "a positive number",
-        )
-        crit = self.criteria
-        need(
-            isinstance(crit, tuple)
-            and len(crit) >= 1
-            and all(c in CRITERIA for c in crit)
-            and len(set(crit)) == len(crit),
-            "criteria",
-            f"distinct names among {', '.join(CRITERIA)}",
-        )
-        need(
-            finite(self.design_quantile) and 0 < self.design_quantile < 1,
-            "design_quantile",
-            "a number strictly between 0 and 1",
-        )
-        need(
-            whole(self.bootstrap_replicates) and 10 <= self.bootstrap_replicates <= 100_000,
-            "bootstrap_replicates",
-            "a whole number from 10 to 100000",
-        )
-        need(
-            finite(self.confidence_level) and 0 < self.confidence_level < 1,
-            "confidence_level",
-            "a number strictly between 0 and 1",
         )
 
     # -- derived quantities -----------------------------------------------------------------
@@ -219,8 +349,9 @@ class CampaignSettings:
     def to_dict(self) -> dict[str, Any]:
         """Return every setting by its canonical name (JSON-ready)."""
         out = dataclasses.asdict(self)
-        out["band_per_m"] = list(self.band_per_m)
-        out["criteria"] = list(self.criteria)
+        for s in declared_settings(type(self)):
+            if s.info.kind in ("float_pair", "names"):
+                out[s.name] = list(out[s.name])
         return out
 
     @classmethod
@@ -237,16 +368,40 @@ class CampaignSettings:
         if unknown:
             raise SettingsError(f"unknown setting(s): {', '.join(unknown)}")
         kwargs = dict(data)
-        for name in ("band_per_m", "criteria"):
-            if name in kwargs and isinstance(kwargs[name], list):
-                kwargs[name] = tuple(kwargs[name])
-        # JSON has no int/float distinction for whole floats; accept 50.0 for a count.
-        for name in ("simulations_per_situation", "virtual_customers", "bootstrap_replicates"):
-            v = kwargs.get(name)
-            if isinstance(v, float) and v.is_integer():
-                kwargs[name] = int(v)
-        for name in ("profile_length_km", "mileage_km", "basquin_beta", "spatial_step_m"):
-            v = kwargs.get(name)
-            if isinstance(v, int) and not isinstance(v, bool):
-                kwargs[name] = float(v)
+        for s in declared_settings(cls):
+            v = kwargs.get(s.name)
+            if s.info.kind in ("float_pair", "names") and isinstance(v, list):
+                kwargs[s.name] = tuple(v)
+            # JSON has no int/float distinction for whole floats; accept 50.0 for a count.
+            elif s.info.kind == "int" and isinstance(v, float) and v.is_integer():
+                kwargs[s.name] = int(v)
+            elif s.info.kind == "float" and isinstance(v, int) and not isinstance(v, bool):
+                kwargs[s.name] = float(v)
         return cls(**kwargs)
+
+
+def declared_settings(settings_class: type[Any] | None = None) -> tuple[DeclaredSetting, ...]:
+    """Return every campaign setting's declaration, in field order.
+
+    The service builds its request schema and the CLI its flags from this, so neither keeps a
+    list of its own.
+
+    Parameters
+    ----------
+    settings_class : dataclass type, optional
+        `CampaignSettings` (the default) or a dataclass extending it; every field must carry
+        a `SettingInfo` under `SETTING_INFO_KEY`.
+    """
+    if settings_class is None or settings_class is CampaignSettings:
+        return _DECLARED
+    return _read_declaration(settings_class)
+
+
+def _read_declaration(settings_class: type[Any]) -> tuple[DeclaredSetting, ...]:
+    return tuple(
+        DeclaredSetting(f.name, f.default, f.metadata[SETTING_INFO_KEY])
+        for f in dataclasses.fields(settings_class)
+    )
+
+
+_DECLARED = _read_declaration(CampaignSettings)

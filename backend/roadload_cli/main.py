@@ -1,146 +1,35 @@
 """The ``roadload`` console script.
 
 Numerical commands call the ``roadload`` library. Every bad argument or input file ends with a
-one-line message on stderr and exit code 2; a finished command exits 0.
+one-line message on stderr and exit code 2; a finished command exits 0. The parser's shared
+pieces (the one-line error, argument types, the campaign setting flags) are in
+`roadload_cli.parsing`.
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
-import math
 import os
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import Any
 
-EXIT_USAGE = 2
-
-
-class CliError(Exception):
-    """A user error: printed as one line, exit code 2."""
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> NoReturn:
-        # argparse prints the whole usage block; a one-line message is easier to read in logs
-        # and scripts, and `--help` still shows the usage.
-        self.exit(EXIT_USAGE, f"{self.prog}: error: {message}\n")
-
-
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not math.isfinite(value) or value <= 0:
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
-    return value
-
-
-def _non_negative_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
-    return value
-
-
-def _positive_int(text: str) -> int:
-    value = _non_negative_int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {text!r}")
-    return value
-
-
-def _finite_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"must be finite, got {text!r}")
-    return value
+from roadload_cli.parsing import (
+    EXIT_USAGE,
+    CliError,
+    Parser,
+    add_setting_flags,
+    finite_float,
+    non_negative_int,
+    positive_float,
+    positive_int,
+    settings_from_args,
+)
 
 
 # -- campaign run -----------------------------------------------------------------------------
-def _add_setting_flags(parser: argparse.ArgumentParser) -> None:
-    """Add one flag per canonical setting (same words with dashes), defaults from the library."""
-    from roadload import CampaignSettings
-
-    defaults = CampaignSettings()
-    helps = {
-        "simulations_per_situation": "N, simulated customers (each drives all 15 situations)",
-        "profile_length_km": "L, length of each simulated profile, km",
-        "virtual_customers": "M, population size (default: the region's survey size)",
-        "mileage_km": "target life mileage, km",
-        "speed_correlation": "correlation between one customer's situation speeds",
-        "basquin_beta": "exponent of the pseudo-damage sum n * range^beta",
-        "spatial_step_m": "spatial step of generated profiles, m",
-        "band_per_m": "spatial-frequency band of generated profiles, 1/m (two numbers)",
-        "section_length_m": "length of a stationary road section, m",
-        "theta_min": "draws of theta below it are redrawn",
-        "speed_min_kmh": "speed vectors with a component below it are redrawn, km/h",
-        "usage_model": "dirichlet or survey (default: survey when the dataset has rows)",
-        "usage_concentration": "alpha0 of the Dirichlet usage model",
-        "criteria": "pseudo-damage criteria, comma-separated",
-        "design_quantile": "population quantile that sets the durability target",
-        "bootstrap_replicates": "replicates of the bootstrap intervals",
-        "confidence_level": "two-sided level of the bootstrap intervals",
-    }
-    group = parser.add_argument_group("campaign settings (METHOD.md names)")
-    for f in dataclasses.fields(CampaignSettings):
-        flag = "--" + f.name.replace("_", "-")
-        default = getattr(defaults, f.name)
-        shown = (
-            "see above"
-            if default is None
-            else (
-                ",".join(default)
-                if f.name == "criteria"
-                else " ".join(map(str, default))
-                if isinstance(default, tuple)
-                else default
-            )
-        )
-        text = f"{helps.get(f.name, f.name)} [{shown}]"
-        kw: dict[str, Any] = {"dest": f.name, "default": None, "help": text}
-        if f.name == "band_per_m":
-            group.add_argument(flag, nargs=2, type=_positive_float, metavar=("LOW", "HIGH"), **kw)
-        elif f.name == "criteria":
-            group.add_argument(
-                flag,
-                type=lambda s: tuple(x.strip() for x in s.split(",") if x),
-                metavar="LIST",
-                **kw,
-            )
-        elif f.name == "usage_model":
-            group.add_argument(flag, choices=("dirichlet", "survey"), **kw)
-        elif f.name in ("simulations_per_situation", "virtual_customers", "bootstrap_replicates"):
-            group.add_argument(flag, type=_positive_int, metavar="N", **kw)
-        elif f.name == "speed_correlation":
-            group.add_argument(flag, type=_finite_float, metavar="RHO", **kw)
-        else:
-            group.add_argument(flag, type=_finite_float, metavar="X", **kw)
-
-
-def _settings_from_args(args: argparse.Namespace) -> Any:
-    from roadload import CampaignSettings
-
-    given = {
-        f.name: getattr(args, f.name)
-        for f in dataclasses.fields(CampaignSettings)
-        if getattr(args, f.name, None) is not None
-    }
-    if "band_per_m" in given:
-        given["band_per_m"] = tuple(given["band_per_m"])
-    return CampaignSettings(**given)
-
-
 def _read_json(path: str, what: str) -> Any:
     try:
         return json.loads(Path(path).read_text(encoding="utf-8"))
@@ -196,7 +85,7 @@ def _cmd_campaign_run(args: argparse.Namespace) -> int:
     vehicle = (
         Vehicle.from_dict(_read_json(args.vehicle, "vehicle")) if args.vehicle else DEFAULT_VEHICLE
     )
-    settings = _settings_from_args(args)
+    settings = settings_from_args(args)
     overrides: dict[str, Any] = {}
     if args.tyre_stiffness_factor is not None:
         overrides["tyre_stiffness_factor"] = args.tyre_stiffness_factor
@@ -328,31 +217,31 @@ def build_parser() -> argparse.ArgumentParser:
     """Return the ``roadload`` argument parser."""
     from roadload import __version__
 
-    parser = _Parser(prog="roadload", description="Road-induced fatigue loads across customers.")
+    parser = Parser(prog="roadload", description="Road-induced fatigue loads across customers.")
     parser.add_argument("--version", action="version", version=f"roadload {__version__}")
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=Parser)
 
     campaign = sub.add_parser("campaign", help="simulated campaigns and their populations")
-    csub = campaign.add_subparsers(dest="action", required=True, parser_class=_Parser)
+    csub = campaign.add_subparsers(dest="action", required=True, parser_class=Parser)
     run = csub.add_parser("run", help="run a campaign and write result.json")
     run.add_argument("--region", help="region of the packaged reference data (A or B)")
     run.add_argument("--dataset", help="region dataset JSON (reference_campaign.json layout)")
     run.add_argument("--vehicle", help="vehicle.json (defaults: the documented vehicle)")
     run.add_argument(
         "--tyre-stiffness-factor",
-        type=_positive_float,
+        type=positive_float,
         default=None,
         help="multiply the tyre stiffness (e.g. 1.25)",
     )
     run.add_argument(
-        "--seed", type=_non_negative_int, default=1, help="seed of every random draw [1]"
+        "--seed", type=non_negative_int, default=1, help="seed of every random draw [1]"
     )
     run.add_argument(
-        "--workers", type=_positive_int, default=None, help="processes for the simulations [cores]"
+        "--workers", type=positive_int, default=None, help="processes for the simulations [cores]"
     )
     run.add_argument("--out", required=True, help="result.json to write")
     run.add_argument("--quiet", action="store_true", help="no progress bar or summary")
-    _add_setting_flags(run)
+    add_setting_flags(run)
     run.set_defaults(func=_cmd_campaign_run)
 
     cmp = csub.add_parser("compare", help="life tables of populations against a reference")
@@ -360,7 +249,7 @@ def build_parser() -> argparse.ArgumentParser:
     cmp.add_argument("--reference", required=True, help="result.json of the reference population")
     cmp.add_argument(
         "--design-quantile",
-        type=_finite_float,
+        type=finite_float,
         default=None,
         help="q* of the reference [its setting]",
     )
@@ -374,31 +263,31 @@ def build_parser() -> argparse.ArgumentParser:
     cmp.set_defaults(func=_cmd_campaign_compare)
 
     road = sub.add_parser("road", help="random road profiles")
-    rsub = road.add_subparsers(dest="action", required=True, parser_class=_Parser)
+    rsub = road.add_subparsers(dest="action", required=True, parser_class=Parser)
     gen = rsub.add_parser("generate", help="generate an ISO 8608 road profile")
-    gen.add_argument("--s0", type=_positive_float, required=True, help="S0, m^3 (e.g. 1e-4)")
+    gen.add_argument("--s0", type=positive_float, required=True, help="S0, m^3 (e.g. 1e-4)")
     gen.add_argument(
-        "--theta", type=_positive_float, default=1.0, help="gamma shape of section variances [1]"
+        "--theta", type=positive_float, default=1.0, help="gamma shape of section variances [1]"
     )
     gen.add_argument("--stationary", action="store_true", help="no gamma modulation")
-    gen.add_argument("--length-km", type=_positive_float, required=True, help="length, km")
-    gen.add_argument("--seed", type=_non_negative_int, default=1, help="seed [1]")
-    gen.add_argument("--spatial-step-m", type=_positive_float, default=0.05, help="[0.05]")
+    gen.add_argument("--length-km", type=positive_float, required=True, help="length, km")
+    gen.add_argument("--seed", type=non_negative_int, default=1, help="seed [1]")
+    gen.add_argument("--spatial-step-m", type=positive_float, default=0.05, help="[0.05]")
     gen.add_argument(
         "--band-per-m",
-        type=_positive_float,
+        type=positive_float,
         nargs=2,
         default=[0.01, 10.0],
         metavar=("LOW", "HIGH"),
         help="[0.01 10]",
     )
-    gen.add_argument("--section-length-m", type=_positive_float, default=200.0, help="[200]")
+    gen.add_argument("--section-length-m", type=positive_float, default=200.0, help="[200]")
     gen.add_argument("--out", required=True, help="profile.csv or profile.crg")
     gen.set_defaults(func=_cmd_road_generate)
 
     ident = rsub.add_parser("identify", help="S0, theta, ISO class and IRI of a profile")
     ident.add_argument("profile", help="profile .csv (distance_m,height_m) or .crg")
-    ident.add_argument("--section-length-m", type=_positive_float, default=200.0, help="[200]")
+    ident.add_argument("--section-length-m", type=positive_float, default=200.0, help="[200]")
     ident.set_defaults(func=_cmd_road_identify)
 
     from roadload_cli.estimate import register as register_estimate

@@ -6,69 +6,136 @@ default. Responses are allow-lists: a table row never reaches a client by accide
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from datetime import datetime
-from typing import Any
+from typing import TYPE_CHECKING, Any, ClassVar
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, create_model
 
+from roadload import DeclaredSetting, declared_settings
 from roadload_service.api.text import NulFreeModel
 
-CAMPAIGN_SETTING_NAMES: tuple[str, ...] = (
-    "simulations_per_situation",
-    "profile_length_km",
-    "virtual_customers",
-    "mileage_km",
-    "speed_correlation",
-    "basquin_beta",
-    "spatial_step_m",
-    "band_per_m",
-    "section_length_m",
-    "theta_min",
-    "speed_min_kmh",
-    "usage_model",
-    "usage_concentration",
-    "criteria",
-    "design_quantile",
-    "bootstrap_replicates",
-    "confidence_level",
-)
-"""Every `roadload.CampaignSettings` field; a test holds this list to the dataclass."""
+CAMPAIGN_SETTING_NAMES: tuple[str, ...] = tuple(s.name for s in declared_settings())
+"""Every `roadload.CampaignSettings` field, in its order (from the core's declaration)."""
+
+_PYTHON_TYPES: dict[str, Any] = {
+    "int": int,
+    "float": float,
+    "float_pair": list[float],
+    "choice": str,
+    "names": list[str],
+}
 
 
-class CampaignSettingsIn(NulFreeModel):
+def _json_value(value: Any) -> Any:
+    return list(value) if isinstance(value, tuple) else value
+
+
+def _setting_schema(s: DeclaredSetting) -> dict[str, Any]:
+    """Return what the JSON schema of setting ``s`` adds to its type: bounds, choices, sizes."""
+    info = s.info
+    bounds = {
+        key: bound
+        for key, bound in (
+            ("minimum", info.ge),
+            ("exclusiveMinimum", info.gt),
+            ("maximum", info.le),
+            ("exclusiveMaximum", info.lt),
+        )
+        if bound is not None
+    }
+    if info.kind in ("int", "float"):
+        return bounds
+    if info.kind == "float_pair":
+        return {"items": bounds, "minItems": 2, "maxItems": 2}
+    if info.kind == "choice":
+        return {"enum": list(info.choices)}
+    return {"items": {"enum": list(info.choices)}, "minItems": 1, "uniqueItems": True}
+
+
+def _setting_field(s: DeclaredSetting) -> tuple[Any, Any]:
+    """Return the (type, FieldInfo) of setting ``s`` in the request body.
+
+    The type is checked by pydantic (strictly); the ranges only documented in the schema and
+    checked by `roadload.CampaignSettings` itself, so a bad value gets the library's message,
+    the one the CLI prints. ``null`` means the default, as leaving the setting out does.
+    """
+    shown: Any = s.info.none_means if s.default is None else _json_value(s.default)
+    if s.info.kind == "names":
+        shown = ", ".join(s.default)
+
+    def schema(js: dict[str, Any]) -> None:
+        extra = _setting_schema(s)
+        # pydantic renders "T | None" as anyOf [T, null]: the bounds go to the T branch.
+        for branch in js.get("anyOf", []):
+            if branch.get("type") != "null":
+                branch.setdefault("items", {}).update(extra.pop("items", {}))
+                branch.update(extra)
+                if not branch["items"]:
+                    del branch["items"]
+        js["default"] = _json_value(s.default)
+
+    return (
+        _PYTHON_TYPES[s.info.kind] | None,
+        Field(
+            None,
+            description=f"{s.info.described()}. Default: {shown}.",
+            json_schema_extra=schema,
+        ),
+    )
+
+
+class _CampaignSettingsFields(NulFreeModel):
     """The campaign settings of METHOD.md by their canonical names; all optional.
 
-    Types are checked here, ranges by `roadload.CampaignSettings` itself, so a bad value gets
-    the library's message (the same one the CLI prints).
+    The fields are those of `roadload.declared_settings` (added by `settings_model`). Types are
+    checked here, ranges by `roadload.CampaignSettings` itself, so a bad value gets the
+    library's message (the same one the CLI prints).
     """
 
     # strict: a JSON true is not the seed 1, nor "4" four simulations, nor 2.0 a count.
     model_config = ConfigDict(extra="forbid", strict=True)
 
-    simulations_per_situation: int | None = Field(None, description="N, simulated customers.")
-    profile_length_km: float | None = Field(None, description="L, km.")
-    virtual_customers: int | None = Field(None, description="M; default: the survey size.")
-    mileage_km: float | None = Field(None, description="Target life mileage, km.")
-    speed_correlation: float | None = None
-    basquin_beta: float | None = None
-    spatial_step_m: float | None = None
-    band_per_m: list[float] | None = None
-    section_length_m: float | None = None
-    theta_min: float | None = None
-    speed_min_kmh: float | None = None
-    usage_model: str | None = None
-    usage_concentration: float | None = None
-    criteria: list[str] | None = None
-    design_quantile: float | None = None
-    bootstrap_replicates: int | None = None
-    confidence_level: float | None = None
+    setting_names: ClassVar[tuple[str, ...]] = ()
+    """The fields that are campaign settings (`settings_model` sets them)."""
 
     def settings_overrides(self) -> dict[str, Any]:
         """Return the settings the client gave (explicit nulls of optional settings dropped)."""
-        given = self.model_dump(include=set(CAMPAIGN_SETTING_NAMES), exclude_unset=True)
+        given = self.model_dump(include=set(self.setting_names), exclude_unset=True)
         # null means "the default" for every setting; CampaignSettings would reject None for
         # most of them with a confusing type message.
         return {k: v for k, v in given.items() if v is not None}
+
+
+def settings_model(
+    declared: Sequence[DeclaredSetting], name: str = "CampaignSettingsIn"
+) -> type[_CampaignSettingsFields]:
+    """Return the request model of the settings ``declared``, one optional field each.
+
+    Parameters
+    ----------
+    declared : sequence of roadload.DeclaredSetting
+        Normally `roadload.declared_settings()`; a test passes an extended declaration.
+    name : str
+        The model's name (its OpenAPI component).
+    """
+    fields: dict[str, Any] = {s.name: _setting_field(s) for s in declared}
+    model = create_model(
+        name,
+        __base__=_CampaignSettingsFields,
+        __doc__=_CampaignSettingsFields.__doc__,
+        __module__=__name__,
+        **fields,
+    )
+    model.setting_names = tuple(s.name for s in declared)
+    return model
+
+
+if TYPE_CHECKING:
+    # Type checkers see the fixed part; the settings' fields exist at run time only.
+    CampaignSettingsIn = _CampaignSettingsFields
+else:
+    CampaignSettingsIn = settings_model(declared_settings())
 
 
 class CampaignCreate(CampaignSettingsIn):

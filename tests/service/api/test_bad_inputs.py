@@ -655,6 +655,9 @@ def region_id(client: StrictClient, admin: Actor) -> int:
     return int(next(r["id"] for r in regions if r["name"] == "A"))
 
 
+# Over ten seconds (every case through the app, the database and the data directory compared
+# before and after): CI runs it, the quick loop does not.
+@pytest.mark.slow
 def test_every_bad_input_is_refused_and_stores_nothing(
     client: StrictClient,
     admin: Actor,
