@@ -20,6 +20,7 @@ from roadload import (
     ChannelMap,
     Measurement,
     RoadKalmanFilter,
+    calibrate_vehicle,
     estimate_road,
     generate_profile,
     kalman_filter_reference,
@@ -73,6 +74,10 @@ def main() -> None:
     cmap = ChannelMap.parse({"speed": "speed", **{r: r for r in ROLES}})
     pipeline_s = _best(lambda: estimate_road(meas, cmap, DEFAULT_VEHICLE), 3)
     smoother_s = _best(lambda: kf.run(responses, SPEED, smoother=True), 3)
+    # issue 16: what --calibrate adds (body-equation fit, mass scan, a second filter run and the
+    # innovation whiteness of both runs), and the calibration fit alone
+    calibrated_s = _best(lambda: estimate_road(meas, cmap, DEFAULT_VEHICLE, calibrate=True), 3)
+    fit_s = _best(lambda: calibrate_vehicle(responses, 1.0 / FS, car), 3)
 
     (g,) = np.unique(kf.grid_index(SPEED))
     model = kf.model(int(g))
@@ -90,6 +95,9 @@ def main() -> None:
     print(f"  steady-state filter (compiled)   {fast_s:8.3f} s")
     print(f"  + RTS smoother                   {smoother_s:8.3f} s")
     print(f"  whole estimate_road              {pipeline_s:8.3f} s")
+    print(f"  whole estimate_road --calibrate  {calibrated_s:8.3f} s")
+    print(f"  calibration adds                 {calibrated_s - pipeline_s:8.3f} s (<= 1 s)")
+    print(f"  calibrate_vehicle alone          {fit_s:8.3f} s")
     print(f"  per-step numpy Kalman loop       {loop_s:8.3f} s")
     print(f"  ratio loop / fast                {ratio:8.0f} x")
     print(f"  max |fast - loop| / RMS, 2nd half {diff:.2e}")

@@ -17,8 +17,9 @@ from typing import Any, Final
 import numpy as np
 import numpy.typing as npt
 
+from roadload._calibration import calibrate_vehicle, innovation_whiteness
 from roadload._identification import identify_profile
-from roadload._kalman import KalmanTuning, RoadKalmanFilter
+from roadload._kalman import KalmanResult, KalmanTuning, RoadKalmanFilter
 from roadload._measurement import ChannelMap, Measurement, MeasurementError, RoleSignals
 from roadload._profile_io import write_opencrg, write_profile_csv
 from roadload._quarter_car import Vehicle
@@ -42,6 +43,10 @@ ESTIMATION_BAND_PER_M: Final[tuple[float, float]] = (0.05, 1.0)
 """Band where a road estimated from vehicle responses is trusted (paper §3.2), cycles/m."""
 
 _SPEED_SMOOTHING_S: Final[float] = 0.5
+_WHITENESS_SKIP_S: Final[float] = 5.0  # the filter's start transient, left out of the whiteness
+# innovations judged: 2^17 samples (262 s at 500 Hz) give autocorrelations to ±0.003, and keep
+# the check's cost independent of the recording's length
+_WHITENESS_SAMPLES: Final[int] = 2**17
 
 
 @dataclass(frozen=True)
@@ -170,6 +175,9 @@ class RoadEstimate:
         S0 fitted over 0.05–1 m⁻¹ with w = 2, m³.
     theta : float
         Gamma shape of the 200 m section variances (bias-corrected, METHOD.md §3).
+    theta_uncorrected : float
+        The plain gamma ML θ of the same sections (the correction assumes the generator's
+        section grid; a recording's sections are not aligned with the road's).
     mean_speed_kmh : float
         Distance over time, both counted at or above the minimum speed, km/h.
     iri_m_per_km : float
@@ -196,6 +204,11 @@ class RoadEstimate:
         Payload of the vehicle used.
     tuning : Mapping[str, Any]
         `KalmanTuning.to_dict` of the tuning used.
+    calibration : Mapping[str, Any] or None
+        `VehicleCalibration.to_dict` when the vehicle was calibrated from the recording.
+    innovation_whiteness : Mapping[str, Any]
+        ``{"nominal": ..., "calibrated": ...}`` (`innovation_whiteness` of each filter run; the
+        calibrated entry only with a calibration).
     """
 
     heights: FloatArray = field(repr=False)
@@ -215,12 +228,18 @@ class RoadEstimate:
     method: str
     payload: str
     tuning: Mapping[str, Any] = field(repr=False)
+    theta_uncorrected: float = math.nan
+    calibration: Mapping[str, Any] | None = field(default=None, repr=False)
+    innovation_whiteness: Mapping[str, Any] = field(default_factory=dict, repr=False)
 
     def to_dict(self) -> dict[str, Any]:
         """Return the statistics as JSON values (no profile), in the units of the dataset files."""
         return {
             "s0_m3": self.s0_m3,
             "theta": None if math.isinf(self.theta) else self.theta,
+            "theta_uncorrected": (
+                None if not math.isfinite(self.theta_uncorrected) else self.theta_uncorrected
+            ),
             "mean_speed_kmh": self.mean_speed_kmh,
             "iri_m_per_km": self.iri_m_per_km,
             "iso_class": self.iso_class,
@@ -235,6 +254,9 @@ class RoadEstimate:
             "payload": self.payload,
             "band_per_m": list(ESTIMATION_BAND_PER_M),
             "tuning": dict(self.tuning),
+            "calibrated": self.calibration is not None,
+            "calibration": None if self.calibration is None else dict(self.calibration),
+            "innovation_whiteness": dict(self.innovation_whiteness),
             "sections": [
                 {
                     "index": s.index,
@@ -306,6 +328,7 @@ def estimate_road(
     payload: str = "0%",
     smoother: bool = False,
     time_varying: bool = False,
+    calibrate: bool = False,
     tuning: KalmanTuning | None = None,
     spatial_step_m: float = 0.05,
     section_length_m: float = 200.0,
@@ -329,6 +352,9 @@ def estimate_road(
         Run the RTS smoother after the filter (the paper only filters).
     time_varying : bool
         Propagate the covariance step by step instead of the steady-state gain.
+    calibrate : bool
+        Calibrate ``ks/ms`` and ``cs/ms`` from the recording (`calibrate_vehicle`) and filter
+        with the calibrated car; needs suspension travel and body acceleration.
     tuning : KalmanTuning, optional
         Default `KalmanTuning()`, the one documented setting.
     spatial_step_m : float
@@ -350,6 +376,9 @@ def estimate_road(
         A channel map that does not fit the file, or a recording too short to identify S0 and θ.
     ObservabilityError
         Channels that cannot determine the road.
+    CalibrationError
+        With ``calibrate``, a recording that cannot support a calibration (the reason in one
+        line); nothing is estimated with a car the data do not determine.
 
     Notes
     -----
@@ -358,6 +387,10 @@ def estimate_road(
     2. The augmented Kalman filter (`RoadKalmanFilter`) with the speed smoothed over 0.5 s
        scheduling its speed-dependent terms; optionally the RTS smoother.
     3. Time to distance (`time_to_distance`), then `identify_profile` over 0.05–1 m⁻¹.
+
+    With ``calibrate`` the nominal car is filtered first (its innovations are the yardstick of
+    the calibration's whiteness), then the calibrated car, and the road of the calibrated run
+    (smoothed if asked) is the estimate.
     """
 
     def report(fraction: float, stage: str) -> None:
@@ -377,8 +410,34 @@ def estimate_road(
     car = vehicle.quarter_car(payload)
     kf = RoadKalmanFilter(car, dt, tuning=tuning, channels=tuple(responses))
     smooth_speed = _moving_average(np.maximum(speed, 0.0), round(_SPEED_SMOOTHING_S / dt))
+    skip = round(_WHITENESS_SKIP_S / dt)
+
+    first = min(skip, t.size // 4)
+    window = slice(0, first + _WHITENESS_SAMPLES)
+    head = {k: v[window] for k, v in responses.items()}
+
+    def whiteness(filt: RoadKalmanFilter, res: KalmanResult) -> dict[str, Any]:
+        e, std = filt.innovations(head, smooth_speed[window], res.filtered[window])
+        out = innovation_whiteness(e, std, res.channels, skip=first)
+        out["samples"] = int(e.shape[0] - first)
+        return out
+
     report(0.1, "filter")
-    result = kf.run(responses, smooth_speed, smoother=smoother, time_varying=time_varying)
+    calibration = None
+    if calibrate:
+        # the nominal car only serves as the whiteness yardstick: its window is enough (the
+        # filter starts from the same state, so the innovations there are the full run's)
+        nominal = kf.run(head, smooth_speed[window], time_varying=time_varying)
+        white = {"nominal": whiteness(kf, nominal)}
+    else:
+        result = kf.run(responses, smooth_speed, smoother=smoother, time_varying=time_varying)
+        white = {"nominal": whiteness(kf, result)}
+    if calibrate:
+        report(0.4, "calibration")
+        calibration = calibrate_vehicle(responses, dt, car)
+        kf = RoadKalmanFilter(calibration.calibrated, dt, tuning=tuning, channels=tuple(responses))
+        result = kf.run(responses, smooth_speed, smoother=smoother, time_varying=time_varying)
+        white["calibrated"] = whiteness(kf, result)
     report(0.7, "distance")
     mapping = time_to_distance(
         t,
@@ -422,6 +481,7 @@ def estimate_road(
         spatial_step_m=float(spatial_step_m),
         s0_m3=stats.s0,
         theta=stats.theta,
+        theta_uncorrected=stats.theta_uncorrected,
         mean_speed_kmh=mean_speed,
         iri_m_per_km=stats.iri_m_per_km,
         iso_class=stats.iso_class,
@@ -435,4 +495,6 @@ def estimate_road(
         method="time-varying" if time_varying else "steady-state",
         payload=payload,
         tuning=(tuning or kf.tuning).to_dict(),
+        calibration=None if calibration is None else calibration.to_dict(),
+        innovation_whiteness=white,
     )

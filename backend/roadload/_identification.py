@@ -724,6 +724,9 @@ class ProfileStatistics:
         Section length used, m.
     band_per_m : tuple of float
         Band of the S0 fit and of the band-limited section variances, cycles/m.
+    theta_uncorrected : float
+        Plain gamma ML estimate of θ (no bias correction; the correction assumes the
+        generator's section grid, which a recording's sections do not follow).
     """
 
     s0: float
@@ -736,6 +739,7 @@ class ProfileStatistics:
     length_m: float
     section_length_m: float = 200.0
     band_per_m: tuple[float, float] = (0.05, 1.0)
+    theta_uncorrected: float = math.nan
 
 
 def identify_profile(
@@ -789,4 +793,5 @@ def identify_profile(
         length_m=h.size * dx,
         section_length_m=float(section_length_m),
         band_per_m=est.band_per_m,
+        theta_uncorrected=est.theta_uncorrected,
     )

@@ -778,6 +778,51 @@ class RoadKalmanFilter:
             cols.append(np.zeros(n))  # the pseudo-measurement zs = 0
         return np.ascontiguousarray(np.column_stack(cols))
 
+    def innovations(
+        self,
+        responses: Mapping[str, npt.ArrayLike],
+        speed_m_s: npt.ArrayLike,
+        filtered: npt.ArrayLike,
+    ) -> tuple[FloatArray, FloatArray]:
+        """Innovations of a filtered run and their predicted standard deviations.
+
+        Parameters
+        ----------
+        responses, speed_m_s
+            As given to `run`.
+        filtered : array_like, shape (n, 5)
+            ``KalmanResult.filtered`` of that run.
+
+        Returns
+        -------
+        innovations : numpy.ndarray, shape (n, m)
+            ``y[k] − Ca Aa x̂[k−1|k−1]`` (B.9's bracket), rows of ``Ca`` as columns.
+        std : numpy.ndarray, shape (n, m)
+            ``sqrt(diag(Ca P Caᵀ + R))`` of the steady state of each sample's grid speed (the
+            time-varying filter converges to it after its start transient).
+        """
+        y = self.measurement_matrix(responses)
+        n = y.shape[0]
+        x = np.asarray(filtered, dtype=np.float64)
+        speed = np.broadcast_to(np.asarray(speed_m_s, dtype=np.float64), (n,))
+        index = self.grid_index(speed)
+        used = np.unique(index)
+        local = np.searchsorted(used, index)
+        first = self.model(int(used[0]))
+        # Ca Aa x̂[k−1] as element-wise sums, not a BLAS product: a threaded matmul may round
+        # differently from one process to the next, and the whiteness figures are stored
+        ca_aa = first.ca @ first.aa
+        prev = np.vstack([np.zeros((1, 5)), x[:-1]])
+        innovations = y.copy()
+        for i in range(ca_aa.shape[0]):
+            for j in range(5):
+                innovations[:, i] -= ca_aa[i, j] * prev[:, j]
+        stds = []
+        for g in used:
+            mdl, ss = self.model(int(g)), self.steady(int(g))
+            stds.append(np.sqrt(np.diag(mdl.ca @ ss.p_pred @ mdl.ca.T + mdl.r)))
+        return innovations, np.stack(stds)[local]
+
     def run(
         self,
         responses: Mapping[str, npt.ArrayLike],

@@ -4,23 +4,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 from pathlib import Path
 from typing import Any
+
+from roadload_cli.parsing import positive_float
 
 
 class _EstimateError(Exception):
     """A user error of this command (printed as one line by `roadload_cli.main`)."""
-
-
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not math.isfinite(value) or value <= 0:
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
-    return value
 
 
 def _separator(text: str) -> str:
@@ -71,7 +62,12 @@ def run(args: argparse.Namespace) -> int:
         time_channel=time_channel,
     )
     estimate = estimate_road(
-        measurement, channel_map, vehicle, payload=args.payload, smoother=args.smoother
+        measurement,
+        channel_map,
+        vehicle,
+        payload=args.payload,
+        smoother=args.smoother,
+        calibrate=args.calibrate,
     )
     estimate.write_profile(out)
     print(
@@ -79,11 +75,37 @@ def run(args: argparse.Namespace) -> int:
         f"theta {estimate.theta:.3g}, mean speed {estimate.mean_speed_kmh:.1f} km/h, "
         f"IRI {estimate.iri_m_per_km:.3g} m/km"
     )
+    if estimate.calibration is not None:
+        print(_calibration_summary(estimate.calibration, estimate.innovation_whiteness))
     print(
         f"wrote {out}: {estimate.length_m:g} m, {len(estimate.sections)} sections, channels "
         f"{', '.join(estimate.channels)}, drift: {estimate.drift_treatment}"
     )
     return 0
+
+
+def _calibration_summary(cal: Any, whiteness: Any) -> str:
+    """Return the calibration in a few lines (`RoadEstimate.calibration`, its whiteness)."""
+    lines = []
+    for p in cal["parameters"]:
+        if p["identified"]:
+            lines.append(
+                f"calibrated {p['name']} {p['value']:.4g} +/- {p['standard_error']:.2g} "
+                f"{p['unit']} (nominal {p['nominal']:.4g})"
+            )
+        else:
+            lines.append(f"nominal {p['name']} {p['value']:.4g} {p['unit']}: {p['source']}")
+    nom, calb = cal["body_nominal"], cal["body_calibrated"]
+    lines.append(
+        f"body {nom['body_frequency_hz']:.3f} Hz, damping ratio {nom['body_damping_ratio']:.3f} "
+        f"(nominal) -> {calb['body_frequency_hz']:.3f} Hz, "
+        f"{calb['body_damping_ratio']:.3f} (calibrated); fit R^2 {cal['fit']['r_squared']:.3f}"
+    )
+    for label in ("nominal", "calibrated"):
+        chans = whiteness.get(label, {}).get("channels", {})
+        text = ", ".join(f"{k} {v['rho_rms']:.3f}" for k, v in chans.items())
+        lines.append(f"innovation autocorrelation (RMS, lags 1-20), {label}: {text}")
+    return "\n".join(lines)
 
 
 def _run_checked(args: argparse.Namespace) -> int:
@@ -104,10 +126,15 @@ def register(sub: Any) -> None:
     p.add_argument("--vehicle", default=None, help="vehicle.json [the documented vehicle]")
     p.add_argument("--payload", choices=("0%", "50%", "100%"), default="0%", help="[0%%]")
     p.add_argument(
-        "--sample-rate", type=_positive_float, default=None, help="Hz, for a CSV without time"
+        "--sample-rate", type=positive_float, default=None, help="Hz, for a CSV without time"
     )
     p.add_argument("--delimiter", type=_separator, default=",", help="CSV delimiter [,]")
     p.add_argument("--decimal", type=_separator, default=".", help="CSV decimal mark [.]")
     p.add_argument("--smoother", action="store_true", help="RTS smoother after the filter")
+    p.add_argument(
+        "--calibrate",
+        action="store_true",
+        help="calibrate ks/ms and cs/ms from the recording (needs travel and body acceleration)",
+    )
     p.add_argument("--out", required=True, help="profile.csv or profile.crg")
     p.set_defaults(func=_run_checked)

@@ -272,3 +272,51 @@ def test_unobservable_channel_set_is_one_line(files: Path, capsys) -> None:
         capsys,
     )
     assert "no response channel" in line
+
+
+def test_estimate_calibrate_prints_the_calibration(files: Path, capsys) -> None:
+    """``--calibrate`` identifies ks/ms and cs/ms (the product's own car here) and says the rest.
+
+    The recording comes from the nominal 0 % car, so the identified ratios must be its own
+    (22000/380 1/s², 1500/380 1/s) within the fit's accuracy; the mass ratios stay nominal.
+    """
+    out = files / "profile.csv"
+    argv = ["estimate", str(files / "rec.csv"), "--channels", str(files / "map.json")]
+    code = main([*argv, "--calibrate", "--out", str(out)])
+    text, err = capsys.readouterr()
+    assert code == 0, err
+    values = {}
+    for line in text.splitlines():
+        if line.startswith("calibrated "):
+            name, value = line.split()[1:3]
+            values[name] = float(value)
+    assert values["ks_over_ms"] == pytest.approx(22000.0 / 380.0, rel=0.02), text
+    assert values["cs_over_ms"] == pytest.approx(1500.0 / 380.0, rel=0.02), text
+    assert "nominal mt_over_ms" in text and "rests on the road" in text
+    assert "damping ratio 0.259 (nominal)" in text
+    assert "innovation autocorrelation" in text and "calibrated:" in text
+    # without the flag nothing is calibrated
+    code = main([*argv, "--out", str(out)])
+    text, _ = capsys.readouterr()
+    assert code == 0 and "calibrated" not in text
+
+
+def test_estimate_calibrate_without_body_acceleration_is_one_line(
+    tmp_path: Path, capsys
+) -> None:
+    _write_csv(tmp_path / "rec.csv")
+    cmap = {k: v for k, v in MAP.items() if k != "sprung_acceleration"}
+    (tmp_path / "map.json").write_text(json.dumps(cmap))
+    line = _one_line_error(
+        [
+            "estimate",
+            str(tmp_path / "rec.csv"),
+            "--channels",
+            str(tmp_path / "map.json"),
+            "--calibrate",
+            "--out",
+            str(tmp_path / "p.csv"),
+        ],
+        capsys,
+    )
+    assert "calibration needs suspension_travel and sprung_acceleration" in line

@@ -28,6 +28,7 @@ from roadload import (
 )
 from roadload._identification import estimate_theta
 from roadload._measurement import Channel
+from tests.core.truth_car import continuous_quarter_car
 
 FS_HZ = 500.0
 LENGTH_M = 5000.0
@@ -44,21 +45,7 @@ ORDER = ("suspension_travel", "sprung_displacement", "sprung_acceleration", "uns
 
 def _truth_system() -> scipy.signal.StateSpace:
     """Perturbed quarter car with tyre damping; inputs [u, u̇], outputs in ORDER."""
-    ms, mt = 380.0, 40.0
-    ks, cs = 22000.0 * 1.10, 1500.0 * 0.90
-    kt, ct = 200000.0, 100.0
-    a = np.array(
-        [
-            [-cs / ms, cs / ms, -ks / ms, ks / ms],
-            [cs / mt, -(cs + ct) / mt, ks / mt, -(ks + kt) / mt],
-            [1.0, 0.0, 0.0, 0.0],
-            [0.0, 1.0, 0.0, 0.0],
-        ]
-    )
-    b = np.array([[0.0, 0.0], [kt / mt, ct / mt], [0.0, 0.0], [0.0, 0.0]])
-    c = np.array([[0.0, 0.0, 1.0, -1.0], [0.0, 0.0, 1.0, 0.0], a[0], a[1]])
-    d = np.array([[0.0, 0.0], [0.0, 0.0], [0.0, 0.0], [kt / mt, ct / mt]])
-    return scipy.signal.StateSpace(a, b, c, d)
+    return continuous_quarter_car(380.0, 40.0, 22000.0 * 1.10, 1500.0 * 0.90, 200000.0, 100.0)
 
 
 @cache
@@ -143,6 +130,7 @@ def _round_trip(roles: tuple[str, ...], smoother: bool) -> tuple[float, str]:
     return max(abs(r[2]) for r in rows), report
 
 
+@pytest.mark.slow  # a statistically resolved check of about ten seconds
 def test_round_trip_three_sensors_filter_s0_within_15_percent() -> None:
     """The paper's sensors, default filter: S0 within ±15 % of S0 fitted on the true profile.
 

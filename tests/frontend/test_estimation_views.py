@@ -15,6 +15,7 @@ console error or a request leaving 127.0.0.1 (see conftest.py).
 
 from __future__ import annotations
 
+import json
 import time
 import uuid
 from typing import Any
@@ -267,14 +268,18 @@ def test_admin_makes_a_version_from_accepted_estimations(
     history.get_by_role("cell", name="first measured city road").wait_for()
     assert history.get_by_role("rowheader", name="v2").is_visible()
     page.locator("#from-estimations-status").get_by_text("Created v2").wait_for()
+    # One drive is too few for a standard deviation: the page says which values were kept.
+    note = page.locator("#from-estimations-evidence")
+    note.get_by_text("city: S0_std, theta_std, speed_std kept from v1 (1 drive;").wait_for()
     with server.admin_client() as http:
         v1 = http.get(f"/api/v1/regions/{region['id']}/versions/1").json()
         v2 = http.get(f"/api/v1/regions/{region['id']}/versions/2").json()
     city = v2["dataset"]["road_types"]["city"]
-    # One estimation: its S0, θ and speed are the means, with a std of 0.
+    # One estimation: its S0, θ and speed are the means; the stds stay version 1's.
     assert city["S0_mean"] == pytest.approx(est["s0_m3"], rel=1e-9)
     assert city["speed_mean"] == pytest.approx(est["mean_speed_kmh"], rel=1e-9)
-    assert city["S0_std"] == 0.0
+    for std in ("S0_std", "theta_std", "speed_std"):
+        assert city[std] == v1["dataset"]["road_types"]["city"][std], std
     assert str(est["id"]) in v2["source"]
     assert v2["dataset"]["road_types"]["highway"] == v1["dataset"]["road_types"]["highway"]
     # The new version is the one shown, and its diff against v1 is on the page.
@@ -290,4 +295,89 @@ def test_admin_makes_a_version_from_accepted_estimations(
     assert all(k.startswith("road_types.city.") for k in changed), changed
     _assert_labelled(page)
     screenshot(page, "region-from-estimations")
+    session.check()
+
+
+def _wait_final(server: Server, estimation_id: int) -> dict[str, Any]:
+    deadline = time.monotonic() + ESTIMATION_TIMEOUT_S
+    while True:
+        with server.admin_client() as http:
+            est: dict[str, Any] = http.get(f"/api/v1/estimations/{estimation_id}").json()
+        if est["status"] in ("succeeded", "failed", "cancelled"):
+            return est
+        assert time.monotonic() < deadline, server.logs()
+        time.sleep(0.1)
+
+
+def test_calibrate_toggle_and_the_calibration_summary(
+    session: Session, server: Server, setup: Any
+) -> None:
+    # Issue 16: the form's toggle (off by default) sends calibrate, and the estimation's page
+    # shows what the recording identified and what stayed nominal, as the API has it.
+    if "measurement" not in STATE:
+        pytest.fail("missing the measurement of test_upload_map_estimate_and_accept")
+    page = session.page()
+    sign_in(page, *ENGINEER)
+    page.goto(f"/#/measurements/{STATE['measurement']}")
+    toggle = page.get_by_label("Calibrate the vehicle from the recording")
+    assert not toggle.is_checked()
+    hint = page.locator(f"#{toggle.get_attribute('aria-describedby')}")
+    assert "ks/ms and cs/ms" in hint.inner_text()
+    toggle.check()
+    page.get_by_role("button", name="Start estimation").click()
+    page.get_by_role("heading", name="Estimation #").wait_for()
+    estimation_id = int(page.url.rsplit("/", 1)[1])
+    est = _wait_final(server, estimation_id)
+    assert est["status"] == "succeeded" and est["calibrate"] is True, est
+    page.get_by_text("vehicle calibrated from the recording").wait_for()
+    table = _captioned(page, "Calibration of the vehicle")
+    table.wait_for()
+    rows = {
+        r.split("\t")[0]: r.split("\t")[1:] for r in table.locator("tbody tr").all_inner_texts()
+    }
+    params = {p["name"]: p for p in est["calibration"]["parameters"]}
+    for label, name in [("ks/ms (1/s²)", "ks_over_ms"), ("cs/ms (1/s)", "cs_over_ms")]:
+        nominal, calibrated = rows[label]
+        value, error = calibrated.split(" ± ")
+        assert params[name]["identified"], params[name]
+        assert _number(nominal) == pytest.approx(params[name]["nominal"], rel=5e-4)
+        assert _number(value) == pytest.approx(params[name]["value"], rel=5e-4)
+        assert _number(error) == pytest.approx(params[name]["standard_error"], rel=5e-2)
+    for label, name in [("mt/ms (–)", "mt_over_ms"), ("kt/ms (1/s²)", "kt_over_ms")]:
+        assert not params[name]["identified"] and rows[label][1] == "nominal"
+    body = est["calibration"]
+    zeta = rows["Body damping ratio (–)"]
+    assert _number(zeta[0]) == pytest.approx(body["body_nominal"]["body_damping_ratio"], rel=5e-4)
+    assert _number(zeta[1]) == pytest.approx(
+        body["body_calibrated"]["body_damping_ratio"], rel=5e-4
+    )
+    # Why the wheel side stayed nominal: the core's reason, word for word.
+    notes = page.locator("#calibration-notes li").all_inner_texts()
+    reason = params["mt_over_ms"]["source"].removeprefix("left nominal: ")
+    assert f"mt/ms (–): stayed nominal: {reason}." in notes, notes
+    assert any(n.startswith("ks/ms (1/s²): identified (body equation") for n in notes), notes
+    page.locator("#calibration-whiteness").wait_for()
+    _assert_labelled(page)
+    screenshot(page, "estimation-calibrated")
+
+    # A recording too short to calibrate (29 s): the estimation fails, the page says why.
+    short = recording(43, speed_kmh=50.0, length_m=400.0)
+    with server.admin_client() as http:
+        m = http.post(
+            "/api/v1/measurements",
+            files={"file": ("short.csv", short.content, "application/octet-stream")},
+            data={"metadata": json.dumps({"channel_map": CHANNEL_MAP})},
+        )
+        assert m.status_code == 201, m.text
+        made = http.post(
+            "/api/v1/estimations", json={"measurement_id": m.json()["id"], "calibrate": True}
+        )
+        assert made.status_code == 202, made.text
+    failed = _wait_final(server, made.json()["id"])
+    assert failed["status"] == "failed" and "too short to calibrate" in failed["error"], failed
+    admin = session.page()
+    sign_in(admin, "admin", ADMIN_PASSWORD)
+    admin.goto(f"/#/estimations/{failed['id']}")
+    admin.get_by_text(f"The estimation failed: {failed['error']}").wait_for()
+    assert admin.locator("#calibration").count() == 0
     session.check()

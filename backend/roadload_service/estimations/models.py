@@ -9,11 +9,14 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Any
 
-from sqlalchemy import Boolean, CheckConstraint, ForeignKey, Index, String
+from sqlalchemy import Boolean, CheckConstraint, ForeignKey, Index, String, false, text
 from sqlalchemy.orm import Mapped, mapped_column
 
 from roadload import PAYLOADS, ROAD_TYPES
 from roadload_service.db import Base, one_of, utcnow
+
+ACCEPTED_PER_MEASUREMENT_INDEX = "ux_estimations_accepted_measurement"
+"""The partial unique index that keeps one accepted estimation per measurement."""
 
 
 class Estimation(Base):
@@ -35,6 +38,15 @@ class Estimation(Base):
         Index(None, "owner_id", "created_at"),
         Index(None, "measurement_id"),
         Index(None, "region_id", "road_type"),
+        # One upload is one drive: at most one accepted estimation per measurement
+        # (`roadload_service.estimations.evidence`; migration 0009).
+        Index(
+            ACCEPTED_PER_MEASUREMENT_INDEX,
+            "measurement_id",
+            unique=True,
+            sqlite_where=text("accepted_at IS NOT NULL"),
+            postgresql_where=text("accepted_at IS NOT NULL"),
+        ),
     )
 
     id: Mapped[int] = mapped_column(primary_key=True)
@@ -48,11 +60,14 @@ class Estimation(Base):
     payload: Mapped[str] = mapped_column(String(8))
     smoother: Mapped[bool] = mapped_column(Boolean, default=False)
     time_varying: Mapped[bool] = mapped_column(Boolean, default=False)
+    # Calibrate the vehicle from the recording (`roadload.estimate_road`'s ``calibrate``);
+    # migration 0011. The calibration itself is part of `result`.
+    calibrate: Mapped[bool] = mapped_column(Boolean, default=False, server_default=false())
     job_id: Mapped[int | None] = mapped_column(
         ForeignKey("jobs.id", ondelete="SET NULL"), unique=True
     )
-    # The Celery task id whose delivery runs the current attempt, and when that attempt began:
-    # a second message arriving while it is alive is a duplicate, not a new attempt.
+    # Unused since migration 0010 (which copied them into the estimation's `JobUnit`, where
+    # the job protocol keeps every unit's delivery state); kept so a downgrade loses nothing.
     attempt_delivery_id: Mapped[str | None] = mapped_column(String(64))
     attempt_started_at: Mapped[datetime | None]
     # RoadEstimate.to_dict() (sections included), once succeeded.

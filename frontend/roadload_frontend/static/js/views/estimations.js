@@ -31,6 +31,56 @@ export function statistics(e) {
   ];
 }
 
+// The vehicle ratios of a calibration, in the order the core reports them.
+const PARAMETER_LABELS = {
+  ks_over_ms: "ks/ms (1/s²)",
+  cs_over_ms: "cs/ms (1/s)",
+  mt_over_ms: "mt/ms (–)",
+  kt_over_ms: "kt/ms (1/s²)",
+};
+
+/** The calibration summary as the page shows it: quantity, nominal, calibrated (the test
+ * compares it with the API's `calibration`). A ratio the recording did not determine reads
+ * "nominal"; `calibrationNotes` says why. */
+export function calibrationRows(c) {
+  const rows = c.parameters.map((p) => [
+    PARAMETER_LABELS[p.name] || p.name,
+    num(p.nominal, 4),
+    p.identified ? `${num(p.value, 4)} ± ${num(p.standard_error, 2)}` : "nominal",
+  ]);
+  rows.push(["Body frequency (Hz)", num(c.body_nominal.body_frequency_hz, 4), num(c.body_calibrated.body_frequency_hz, 4)]);
+  rows.push(["Body damping ratio (–)", num(c.body_nominal.body_damping_ratio, 4), num(c.body_calibrated.body_damping_ratio, 4)]);
+  return rows;
+}
+
+/** One line a parameter: how it was identified, or why it stayed nominal. */
+export function calibrationNotes(c) {
+  return c.parameters.map((p) => {
+    const label = PARAMETER_LABELS[p.name] || p.name;
+    return p.identified ? `${label}: identified (${p.source}).` : `${label}: stayed nominal: ${p.source.replace(/^left nominal:\s*/, "")}.`;
+  });
+}
+
+function calibrationBlock(e) {
+  const c = e.calibration;
+  const fit = c.fit;
+  const white = e.innovation_whiteness || {};
+  // The filter's own check of its model: lag-1 autocorrelation of each channel's innovations.
+  const rho = Object.keys((white.nominal || {}).channels || {}).map((ch) => {
+    const after = white.calibrated?.channels?.[ch];
+    return `${ch} ${num(white.nominal.channels[ch].rho1, 3)} → ${after ? num(after.rho1, 3) : "–"}`;
+  });
+  return h(
+    "section",
+    { "aria-labelledby": "calibration-title", id: "calibration" },
+    h("h3", { id: "calibration-title" }, "Vehicle calibrated from the recording"),
+    table("Calibration of the vehicle", ["Quantity", "Nominal", "Calibrated"], calibrationRows(c)),
+    h("p", { class: "hint" }, `Body-equation fit over ${num(fit.band_hz[0], 3)}–${num(fit.band_hz[1], 3)} Hz: R² ${num(fit.r_squared, 4)}, instrument ${fit.instrument}; errors are one standard error.`),
+    h("ul", { id: "calibration-notes" }, calibrationNotes(c).map((t) => h("li", {}, t))),
+    rho.length ? h("p", { class: "hint", id: "calibration-whiteness" }, `Innovation lag-1 autocorrelation, nominal → calibrated car: ${rho.join("; ")}.`) : null,
+  );
+}
+
 export async function renderDetail(main, ctx, id) {
   let e = await get(`/estimations/${id}`);
   const regions = await getAll("/regions");
@@ -74,7 +124,7 @@ export async function renderDetail(main, ctx, id) {
       "p",
       {},
       e.measurement_id ? h("a", { href: `#/measurements/${e.measurement_id}` }, `Measurement #${e.measurement_id}`) : "Measurement deleted",
-      `; vehicle ${vehicleName}${e.vehicle_id ? ` (#${e.vehicle_id})` : ""}, payload ${e.payload}, ${e.smoother ? "filter and RTS smoother" : "filter only"}; created ${when(e.created_at)}.`,
+      `; vehicle ${vehicleName}${e.vehicle_id ? ` (#${e.vehicle_id})` : ""}, payload ${e.payload}, ${e.smoother ? "filter and RTS smoother" : "filter only"}${e.calibrate ? ", vehicle calibrated from the recording" : ""}; created ${when(e.created_at)}.`,
     ),
     h(
       "section",
@@ -139,6 +189,7 @@ function renderResults(el, e, mine, isAdmin, regionName) {
           : table("Sections of 200 m", ["Section", "Distance (m)", "Variance (m²)", "IRI (m/km)"], sections),
       ),
     ),
+    e.calibration ? calibrationBlock(e) : null,
     // One plot per row: the PSD's legend and its six class bands need the width.
     h(
       "div",
@@ -176,5 +227,7 @@ function evidenceBlock(e, mine, isAdmin, regionName) {
       accept.disabled = false;
     }
   });
-  return h("section", { "aria-label": "Evidence" }, state, onward, h("div", { class: "actions" }, accept), status, error);
+  // One upload is one drive: the server un-accepts an earlier estimation of the same upload.
+  const rule = accept ? h("p", { class: "hint" }, "One upload is one drive: accepting this estimation replaces any estimation of the same measurement accepted before.") : null;
+  return h("section", { "aria-label": "Evidence" }, state, onward, rule, h("div", { class: "actions" }, accept), status, error);
 }

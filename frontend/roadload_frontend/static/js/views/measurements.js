@@ -382,13 +382,17 @@ function estimationForm(ctx, m) {
   const payload = field("Payload", h("select", { name: "payload" }, PAYLOADS.map((p) => h("option", { value: p }, p))), "during the recording");
   const smootherBox = h("input", { type: "checkbox", name: "smoother", id: nextId("smoother") });
   const smoother = h("div", { class: "field check" }, h("label", { for: smootherBox.id }, smootherBox, " RTS smoother after the filter"));
+  const calibrateBox = h("input", { type: "checkbox", name: "calibrate", id: nextId("calibrate") });
+  const calibrateHint = h("span", { class: "hint", id: `${calibrateBox.id}-hint` }, "Fits ks/ms and cs/ms to the recorded travel and body acceleration and filters with that car; a recording too short or noisy for it fails with the reason.");
+  calibrateBox.setAttribute("aria-describedby", calibrateHint.id);
+  const calibrate = h("div", { class: "field check" }, h("label", { for: calibrateBox.id }, calibrateBox, " Calibrate the vehicle from the recording"), calibrateHint);
   const error = h("p", { class: "error", role: "alert", id: "estimate-error" });
   const button = h("button", { type: "submit", class: "primary" }, "Start estimation");
   const form = h(
     "form",
     { class: "panel", novalidate: true, "aria-labelledby": "estimate-title" },
     h("h3", { id: "estimate-title" }, "Estimate the road"),
-    h("div", { class: "fields" }, vehicle.wrap, payload.wrap, smoother),
+    h("div", { class: "fields" }, vehicle.wrap, payload.wrap, smoother, calibrate),
     h("div", { class: "actions" }, button),
     error,
   );
@@ -399,7 +403,7 @@ function estimationForm(ctx, m) {
     e.preventDefault();
     showError(error, null);
     showError(vehicle.error, null, vehicle.input);
-    const body = { measurement_id: m.id, payload: payload.input.value, smoother: smootherBox.checked };
+    const body = { measurement_id: m.id, payload: payload.input.value, smoother: smootherBox.checked, calibrate: calibrateBox.checked };
     if (vehicle.input.value) body.vehicle_id = Number(vehicle.input.value);
     button.disabled = true;
     try {
