@@ -14,13 +14,13 @@ Vehicle
 Damage
     `pseudo_damage`, `rainflow_cycles`, `rainflow_matrix`, `turning_points`, `RainflowCounter`
 Campaign and population
-    `CampaignSettings`, `RegionDataset`, `reference_region`, `run_campaign`,
-    `simulate_customers`, `build_result`, `CampaignResult`, `compare`
+    `CampaignSettings` (`declared_settings`, `SettingInfo`), `RegionDataset`, `reference_region`,
+    `run_campaign`, `simulate_customers`, `build_result`, `CampaignResult`, `compare`
 Profile files
     `write_profile_csv`, `read_profile_csv`, `write_opencrg`, `read_opencrg`
+Workers and plots
+    `limit_math_threads`, `warm_up_kernels`, `ISO_CLASS_BOUNDS`, `ISO_CLASS_GEOMETRIC_MEAN`
 """
-
-__version__ = "0.1.0"
 
 from roadload._campaign import (
     CampaignCancelled,
@@ -28,10 +28,12 @@ from roadload._campaign import (
     TruncationError,
     customer_generator,
     customer_speeds,
+    limit_math_threads,
     regenerate_road,
     run_simulations,
     simulate_customers,
     split_indices,
+    warm_up_kernels,
 )
 from roadload._datasets import (
     DatasetError,
@@ -64,14 +66,23 @@ from roadload._population import (
     BootstrapPlan,
     Interval,
     PopulationDraws,
+    StreamedBootstrapPlan,
     bootstrap_plan,
     bootstrap_quantile,
     customer_damage,
     draw_population,
     quantile_key,
     quantile_table,
+    streamed_bootstrap_plan,
 )
-from roadload._profile_io import read_opencrg, read_profile_csv, write_opencrg, write_profile_csv
+from roadload._profile_io import (
+    iter_opencrg,
+    iter_profile_csv,
+    read_opencrg,
+    read_profile_csv,
+    write_opencrg,
+    write_profile_csv,
+)
 from roadload._quarter_car import (
     DEFAULT_VEHICLE,
     OUTPUTS,
@@ -91,8 +102,22 @@ from roadload._rainflow import (
     turning_points,
 )
 from roadload._result import SCHEMA_VERSION, CampaignResult, ResultError, build_result, run_campaign
-from roadload._road import RoadProfile, generate_profile, iso8608_class, iso8608_psd
-from roadload._settings import CampaignSettings, SettingsError
+from roadload._road import (
+    ISO_CLASS_BOUNDS,
+    ISO_CLASS_GEOMETRIC_MEAN,
+    RoadProfile,
+    generate_profile,
+    iso8608_class,
+    iso8608_psd,
+)
+from roadload._settings import (
+    SETTING_INFO_KEY,
+    CampaignSettings,
+    DeclaredSetting,
+    SettingInfo,
+    SettingsError,
+    declared_settings,
+)
 from roadload._situations import (
     CRITERIA,
     DEFAULT_CRITERIA,
@@ -104,6 +129,7 @@ from roadload._situations import (
 )
 from roadload._speed import SpeedModelError, draw_speeds
 from roadload._usage import draw_usage
+from roadload._version import __version__
 
 __all__ = [
     "CRITERIA",
@@ -114,6 +140,7 @@ __all__ = [
     "PAYLOADS",
     "ROAD_TYPES",
     "SCHEMA_VERSION",
+    "SETTING_INFO_KEY",
     "SITUATIONS",
     "TABLE_QUANTILES",
     "BootstrapPlan",
@@ -124,6 +151,7 @@ __all__ = [
     "ComparisonError",
     "Cycles",
     "DatasetError",
+    "DeclaredSetting",
     "DiscreteModel",
     "Interval",
     "IriResult",
@@ -137,10 +165,12 @@ __all__ = [
     "RoadProfile",
     "RoadTypeStats",
     "S0Fit",
+    "SettingInfo",
     "SettingsError",
     "SimulationBlock",
     "Situation",
     "SpeedModelError",
+    "StreamedBootstrapPlan",
     "ThetaEstimate",
     "TruncationError",
     "Vehicle",
@@ -153,6 +183,7 @@ __all__ = [
     "customer_damage",
     "customer_generator",
     "customer_speeds",
+    "declared_settings",
     "discretize",
     "draw_population",
     "draw_speeds",
@@ -164,6 +195,8 @@ __all__ = [
     "iri",
     "iso8608_class",
     "iso8608_psd",
+    "iter_opencrg",
+    "iter_profile_csv",
     "mean_fatigue_life",
     "pseudo_damage",
     "quantile_key",
@@ -182,6 +215,7 @@ __all__ = [
     "simulate_customers",
     "simulate_discrete",
     "split_indices",
+    "streamed_bootstrap_plan",
     "turning_points",
     "welch_psd",
     "write_opencrg",
@@ -189,6 +223,7 @@ __all__ = [
 ]
 
 # Road estimation from measured responses (METHOD.md §10): readers, channel map, Kalman filter.
+from roadload._calibration import CalibrationError, VehicleCalibration, calibrate_vehicle
 from roadload._estimation import (
     DistanceMapping,
     RoadEstimate,
@@ -213,7 +248,10 @@ from roadload._measurement import (
     MeasurementError,
     read_measurement,
 )
+from roadload._measurement_extent import MeasurementExtent, measurement_extent
 
+__all__ += ["MeasurementExtent", "measurement_extent"]
+__all__ += ["CalibrationError", "VehicleCalibration", "calibrate_vehicle"]
 __all__ += [
     "Channel",
     "ChannelMap",
@@ -234,3 +272,6 @@ __all__ += [
     "steady_state",
     "time_to_distance",
 ]
+
+# Used by the service's plots and the worker's process hooks (public names only outside the core).
+__all__ += ["ISO_CLASS_BOUNDS", "ISO_CLASS_GEOMETRIC_MEAN", "limit_math_threads", "warm_up_kernels"]

@@ -7,11 +7,12 @@ from typing import Annotated
 
 from fastapi import APIRouter, Query
 
-from roadload_service.api.deps import Admin, PageDep, SessionDep, paginated
+from roadload_service.api.deps import PageDep, SessionDep, paginated
 from roadload_service.api.errors import ProblemError
 from roadload_service.api.text import NulFreeStr
 from roadload_service.audit import service
 from roadload_service.audit.schemas import AuditEntryOut, AuditList
+from roadload_service.auth.deps import Admin
 
 router = APIRouter(tags=["admin"])
 

@@ -12,8 +12,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from roadload import iso8608_psd, welch_psd
-from roadload._road import ISO_CLASS_BOUNDS, ISO_CLASS_GEOMETRIC_MEAN
+from roadload import ISO_CLASS_BOUNDS, ISO_CLASS_GEOMETRIC_MEAN, iso8608_psd, welch_psd
 
 Figure = dict[str, Any]
 
