@@ -27,8 +27,13 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def call(method: str, url: str, body: object = None, token: str | None = None,
-         form: dict[str, str] | None = None) -> tuple[int, dict]:
+def call(
+    method: str,
+    url: str,
+    body: object = None,
+    token: str | None = None,
+    form: dict[str, str] | None = None,
+) -> tuple[int, dict]:
     """Send one request; return (status, JSON body) for successes and HTTP errors alike."""
     headers = {}
     data = None
@@ -70,14 +75,26 @@ def main() -> int:
                 time.sleep(0.5)
             status, ready = call("GET", f"{base}/readyz")
             assert status == 200, ready
-            status, tok = call("POST", f"{base}/api/v1/auth/token",
-                               form={"username": "admin", "password": PASSWORD})
+            status, tok = call(
+                "POST",
+                f"{base}/api/v1/auth/token",
+                form={"username": "admin", "password": PASSWORD},
+            )
             assert status == 200, tok
             token = tok["access_token"]
-            status, created = call("POST", f"{base}/api/v1/campaigns", {
-                "region": "A", "seed": 1, "simulations_per_situation": 4,
-                "profile_length_km": 1.0, "virtual_customers": 200, "bootstrap_replicates": 50,
-            }, token)
+            status, created = call(
+                "POST",
+                f"{base}/api/v1/campaigns",
+                {
+                    "region": "A",
+                    "seed": 1,
+                    "simulations_per_situation": 4,
+                    "profile_length_km": 1.0,
+                    "virtual_customers": 200,
+                    "bootstrap_replicates": 50,
+                },
+                token,
+            )
             assert status == 202, created
             cid = created["id"]
             deadline = time.monotonic() + 300

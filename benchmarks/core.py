@@ -159,9 +159,22 @@ def measured(cmd: list[str]) -> tuple[float, float]:
 def campaign_command(workers: int, n: int, out: Path) -> tuple[float, float]:
     """Run the CLI campaign; return (wall s, peak RSS of the largest process, MB)."""
     return measured(
-        [sys.executable, "-m", "roadload_cli.main", "campaign", "run", "--region", "A",
-         "--simulations-per-situation", str(n), "--workers", str(workers), "--quiet",
-         "--out", str(out)]
+        [
+            sys.executable,
+            "-m",
+            "roadload_cli.main",
+            "campaign",
+            "run",
+            "--region",
+            "A",
+            "--simulations-per-situation",
+            str(n),
+            "--workers",
+            str(workers),
+            "--quiet",
+            "--out",
+            str(out),
+        ]
     )
 
 

@@ -301,9 +301,7 @@ def test_estimate_calibrate_prints_the_calibration(files: Path, capsys) -> None:
     assert code == 0 and "calibrated" not in text
 
 
-def test_estimate_calibrate_without_body_acceleration_is_one_line(
-    tmp_path: Path, capsys
-) -> None:
+def test_estimate_calibrate_without_body_acceleration_is_one_line(tmp_path: Path, capsys) -> None:
     _write_csv(tmp_path / "rec.csv")
     cmap = {k: v for k, v in MAP.items() if k != "sprung_acceleration"}
     (tmp_path / "map.json").write_text(json.dumps(cmap))

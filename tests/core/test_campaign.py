@@ -22,8 +22,12 @@ from roadload._campaign import TruncationError, _truncated_normal
 from roadload._quarter_car import simulate
 from roadload._rainflow import pseudo_damage
 
-SMALL = CampaignSettings(simulations_per_situation=5, profile_length_km=0.4, virtual_customers=80,
-                         bootstrap_replicates=50)
+SMALL = CampaignSettings(
+    simulations_per_situation=5,
+    profile_length_km=0.4,
+    virtual_customers=80,
+    bootstrap_replicates=50,
+)
 A = reference_region("A")
 
 
@@ -43,14 +47,17 @@ def whole() -> SimulationBlock:
 
 @pytest.mark.parametrize("chunks", [1, 2, 5])
 def test_any_split_into_chunks_gives_identical_numbers(whole: SimulationBlock, chunks: int) -> None:
-    parts = [simulate_customers(A, DEFAULT_VEHICLE, SMALL, 7, g)
-             for g in reversed(split_indices(5, chunks))]
+    parts = [
+        simulate_customers(A, DEFAULT_VEHICLE, SMALL, 7, g)
+        for g in reversed(split_indices(5, chunks))
+    ]
     assert_blocks_equal(SimulationBlock.concatenate(parts), whole)
 
 
 @pytest.mark.parametrize("workers", [1, 2, 5])
-def test_any_number_of_workers_gives_identical_numbers(whole: SimulationBlock,
-                                                      workers: int) -> None:
+def test_any_number_of_workers_gives_identical_numbers(
+    whole: SimulationBlock, workers: int
+) -> None:
     assert_blocks_equal(run_simulations(A, DEFAULT_VEHICLE, SMALL, 7, workers=workers), whole)
 
 
@@ -59,8 +66,15 @@ def test_same_seed_same_result_other_seed_other_result() -> None:
     r2 = run_campaign(A, DEFAULT_VEHICLE, SMALL, 3, workers=2)
     r3 = run_campaign(A, DEFAULT_VEHICLE, SMALL, 4)
     d1, d2, d3 = r1.to_dict(), r2.to_dict(), r3.to_dict()
-    for key in ("simulations", "customers", "quantiles", "design_quantile_interval", "draws",
-                "customer_simulation", "convergence"):
+    for key in (
+        "simulations",
+        "customers",
+        "quantiles",
+        "design_quantile_interval",
+        "draws",
+        "customer_simulation",
+        "convergence",
+    ):
         assert d1[key] == d2[key], key
         assert d1[key] != d3[key], key
 
@@ -77,10 +91,16 @@ def test_drill_down_regenerates_the_simulated_road(whole: SimulationBlock) -> No
         s0, theta, speed, profile = regenerate_road(A, SMALL, 7, s, j)
         assert (s0, theta, speed) == (whole.s0[s, j], whole.theta[s, j], whole.speed_kmh[s, j])
         payload = ("0%", "50%", "100%")[j % 3]
-        y = simulate(DEFAULT_VEHICLE.quarter_car(payload), profile.heights, 0.05, speed / 3.6,
-                     outputs=("sprung_acceleration",))
+        y = simulate(
+            DEFAULT_VEHICLE.quarter_car(payload),
+            profile.heights,
+            0.05,
+            speed / 3.6,
+            outputs=("sprung_acceleration",),
+        )
         assert pseudo_damage(y[:, 0], 6.0) == pytest.approx(
-            whole.damage["sprung_acceleration"][s, j], rel=1e-12)
+            whole.damage["sprung_acceleration"][s, j], rel=1e-12
+        )
     with pytest.raises(ValueError, match="situation"):
         regenerate_road(A, SMALL, 7, 0, 15)
 
@@ -91,8 +111,9 @@ def test_variant_reuses_roads_and_speeds(whole: SimulationBlock) -> None:
     np.testing.assert_array_equal(v.s0, whole.s0)
     np.testing.assert_array_equal(v.theta, whole.theta)
     np.testing.assert_array_equal(v.speed_kmh, whole.speed_kmh)
-    assert not np.array_equal(v.damage["unsprung_acceleration"],
-                              whole.damage["unsprung_acceleration"])
+    assert not np.array_equal(
+        v.damage["unsprung_acceleration"], whole.damage["unsprung_acceleration"]
+    )
 
 
 def test_truncations_redraw() -> None:
@@ -102,8 +123,9 @@ def test_truncations_redraw() -> None:
     20 000 draws: SE of the mean ≈ 0.33/141 = 0.0023, tolerance ≈ 4 SE.
     """
     rng = np.random.default_rng(0)
-    x = np.array([_truncated_normal(0.3, 0.5, lambda v: v >= 0.2, rng, "theta")
-                  for _ in range(20000)])
+    x = np.array(
+        [_truncated_normal(0.3, 0.5, lambda v: v >= 0.2, rng, "theta") for _ in range(20000)]
+    )
     assert x.min() >= 0.2
     assert x.mean() == pytest.approx(0.6376, abs=0.01)
     with pytest.raises(TruncationError, match="theta"):
@@ -118,8 +140,9 @@ def test_progress_and_cancellation() -> None:
     assert sum(ticks) == 30
     polls = iter(range(100))
     with pytest.raises(CampaignCancelled):
-        simulate_customers(A, DEFAULT_VEHICLE, SMALL, 1, [0, 1],
-                           should_cancel=lambda: next(polls) >= 3)
+        simulate_customers(
+            A, DEFAULT_VEHICLE, SMALL, 1, [0, 1], should_cancel=lambda: next(polls) >= 3
+        )
 
 
 def test_only_one_profile_is_alive_at_a_time() -> None:
@@ -150,8 +173,9 @@ def test_paper_findings_are_reproduced() -> None:
     s = CampaignSettings(simulations_per_situation=20, profile_length_km=2.0)
     a = run_campaign(A, DEFAULT_VEHICLE, s, 1, workers=2)
     b = run_campaign(reference_region("B"), DEFAULT_VEHICLE, s, 1, workers=2)
-    kt = run_campaign(A, DEFAULT_VEHICLE, s, 1, workers=2,
-                      vehicle_overrides={"tyre_stiffness_factor": 1.25})
+    kt = run_campaign(
+        A, DEFAULT_VEHICLE, s, 1, workers=2, vehicle_overrides={"tyre_stiffness_factor": 1.25}
+    )
     for criterion in ("sprung_acceleration", "unsprung_acceleration"):
         cmp = compare({"A": a, "B": b, "A_kt": kt}, "A", criterion=criterion)
         ref, tb, tk = cmp.tables

@@ -36,8 +36,9 @@ SUBSETS = [c for r in range(1, 5) for c in itertools.combinations(OUTPUTS, r)]
 SUBSETS += [tuple(reversed(OUTPUTS)), ("unsprung_acceleration", "suspension_travel")]
 
 
-def separate(model: DiscreteModel, u: np.ndarray, beta: float,
-             outputs: tuple[str, ...]) -> np.ndarray:
+def separate(
+    model: DiscreteModel, u: np.ndarray, beta: float, outputs: tuple[str, ...]
+) -> np.ndarray:
     """The reference: the float64 heights simulated into memory, each column counted."""
     y = simulate_discrete(model, np.asarray(u, dtype=np.float64), outputs=outputs)
     return np.array([pseudo_damage(y[:, k], beta) for k in range(len(outputs))])
@@ -52,17 +53,28 @@ def assert_same(model: DiscreteModel, u: np.ndarray, beta: float, outputs: tuple
 
 def feedthrough(phi: np.ndarray) -> DiscreteModel:
     """A model whose outputs are affine in the input (C = 0): ties and plateaus of u survive."""
-    return DiscreteModel(phi=phi, gamma=np.array([0.3, -0.2, 0.1, 0.4]), c=np.zeros((4, 4)),
-                         d=np.array([1.0, -2.0, 0.5, 3.0]), dt=0.01, hold="zoh")
+    return DiscreteModel(
+        phi=phi,
+        gamma=np.array([0.3, -0.2, 0.1, 0.4]),
+        c=np.zeros((4, 4)),
+        d=np.array([1.0, -2.0, 0.5, 3.0]),
+        dt=0.01,
+        hold="zoh",
+    )
 
 
 def dense_model() -> DiscreteModel:
     # two modes with the same decay rate |z|: no ordering splits them (see test_quarter_car)
     rot = np.array([[math.cos(0.1), -math.sin(0.1)], [math.sin(0.1), math.cos(0.1)]])
     rng = np.random.default_rng(5)
-    return DiscreteModel(phi=0.99 * scipy.linalg.block_diag(rot, rot.T @ rot.T),
-                         gamma=rng.standard_normal(4), c=rng.standard_normal((4, 4)),
-                         d=rng.standard_normal(4), dt=0.01, hold="zoh")
+    return DiscreteModel(
+        phi=0.99 * scipy.linalg.block_diag(rot, rot.T @ rot.T),
+        gamma=rng.standard_normal(4),
+        c=rng.standard_normal((4, 4)),
+        d=rng.standard_normal(4),
+        dt=0.01,
+        hold="zoh",
+    )
 
 
 MODAL_TIES = feedthrough(np.diag([0.9, 0.8, 0.3, 0.2]))
@@ -90,8 +102,9 @@ def road() -> np.ndarray:
 
 @pytest.mark.parametrize("hold", ["foh", "zoh"])
 @pytest.mark.parametrize("speed_kmh", [25.0, 50.0, 90.0])
-def test_real_road_all_outputs_betas_and_dtypes(road: np.ndarray, speed_kmh: float,
-                                                hold: str) -> None:
+def test_real_road_all_outputs_betas_and_dtypes(
+    road: np.ndarray, speed_kmh: float, hold: str
+) -> None:
     model = discretize(DEFAULT_VEHICLE.quarter_car("50%"), DX / (speed_kmh / 3.6), hold=hold)
     assert model._modal is not None
     for outputs in SUBSETS:
@@ -126,8 +139,9 @@ def test_full_length_profile_float32_equals_float64_path() -> None:
 def test_generate_profile_dtype_option() -> None:
     p = generate_profile(1e-4, 1.0, 400.0, np.random.default_rng(0), dtype=np.float32)
     assert p.heights.dtype == np.float32 and not p.heights.flags.writeable
-    d = generate_profile(1e-4, 1.0, 400.0, np.random.default_rng(0), precision="double",
-                         dtype="float32")
+    d = generate_profile(
+        1e-4, 1.0, 400.0, np.random.default_rng(0), precision="double", dtype="float32"
+    )
     assert d.heights.dtype == np.float32
     for bad in (np.int64, "complex128", "nonsense"):
         with pytest.raises(ValueError, match="dtype"):
@@ -145,8 +159,11 @@ heights = st.one_of(
     st.lists(smooth, min_size=1, max_size=60),
     st.lists(st.one_of(tie_ints, smooth), min_size=1, max_size=5),  # 1–5 samples
     st.builds(lambda v, n: [v] * n, smooth, st.integers(1, 30)),  # constant signals
-    st.builds(lambda a, b: a + b, st.lists(tie_ints, max_size=20).map(lambda v: [0.0] * 5 + v),
-              st.lists(smooth, max_size=20)),  # at rest first: a plateau in every output
+    st.builds(
+        lambda a, b: a + b,
+        st.lists(tie_ints, max_size=20).map(lambda v: [0.0] * 5 + v),
+        st.lists(smooth, max_size=20),
+    ),  # at rest first: a plateau in every output
 )
 models = st.sampled_from(
     [
@@ -167,8 +184,9 @@ models = st.sampled_from(
     st.sampled_from([0.0, 1.0, 2.7, 3.5, 6.0]),
     st.sampled_from([np.float32, np.float64]),
 )
-def test_random_short_signals(u: list[float], model: DiscreteModel, outputs: tuple[str, ...],
-                              beta: float, dtype: type) -> None:
+def test_random_short_signals(
+    u: list[float], model: DiscreteModel, outputs: tuple[str, ...], beta: float, dtype: type
+) -> None:
     assert_same(model, np.array(u, dtype=dtype), beta, outputs)
 
 
@@ -187,8 +205,9 @@ def test_input_conversions() -> None:
         got = simulate_damage(model, given_u, 6.0, outputs=("sprung_acceleration",))
         np.testing.assert_array_equal(got, want)
     ints = np.arange(50) % 7
-    np.testing.assert_array_equal(simulate_damage(model, ints, 3.5, outputs=OUTPUTS),
-                                  separate(model, ints, 3.5, OUTPUTS))
+    np.testing.assert_array_equal(
+        simulate_damage(model, ints, 3.5, outputs=OUTPUTS), separate(model, ints, 3.5, OUTPUTS)
+    )
 
 
 # ------------------------------------------------------------------------------------------------
@@ -199,8 +218,7 @@ def test_input_conversions() -> None:
 @pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
 @pytest.mark.parametrize("where", [0, 1, 2500, 4999])
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
-def test_non_finite_heights_raise_as_simulate_discrete(bad: float, where: int,
-                                                       dtype: type) -> None:
+def test_non_finite_heights_raise_as_simulate_discrete(bad: float, where: int, dtype: type) -> None:
     model = discretize(DEFAULT_VEHICLE.quarter_car("50%"), DX / (50 / 3.6))
     u = np.zeros(5000, dtype=dtype)
     u[where] = bad
@@ -241,8 +259,14 @@ def test_huge_heights_take_the_separate_path(scale: float) -> None:
 
 
 def test_unstable_model_overflow_is_reported_as_the_separate_path_does() -> None:
-    model = DiscreteModel(phi=np.diag([1.5, 1.4, 0.5, 0.3]), gamma=np.ones(4), c=np.eye(4),
-                          d=np.zeros(4), dt=0.01, hold="zoh")
+    model = DiscreteModel(
+        phi=np.diag([1.5, 1.4, 0.5, 0.3]),
+        gamma=np.ones(4),
+        c=np.eye(4),
+        d=np.zeros(4),
+        dt=0.01,
+        hold="zoh",
+    )
     u = np.sin(np.arange(5000) * 0.3)
     with pytest.raises(ValueError, match="non-finite"):
         separate(model, u, 6.0, ("suspension_travel",))
@@ -259,9 +283,11 @@ def test_unstable_model_overflow_is_reported_as_the_separate_path_does() -> None
 
 def test_campaign_numbers_equal_the_separate_path() -> None:
     region = reference_region("A")
-    s = CampaignSettings(simulations_per_situation=2, profile_length_km=0.4,
-                         criteria=("sprung_acceleration", "unsprung_acceleration",
-                                   "suspension_travel"))
+    s = CampaignSettings(
+        simulations_per_situation=2,
+        profile_length_km=0.4,
+        criteria=("sprung_acceleration", "unsprung_acceleration", "suspension_travel"),
+    )
     warm_up_kernels(DEFAULT_VEHICLE, s)
     block = simulate_customers(region, DEFAULT_VEHICLE, s, 7, range(2))
     for c in range(2):
@@ -270,8 +296,11 @@ def test_campaign_numbers_equal_the_separate_path() -> None:
         for j, situation in enumerate(SITUATIONS):
             s0, theta, profile = _situation_road(region, s, 7, c, j)  # float64, as before
             assert (block.s0[c, j], block.theta[c, j]) == (s0, theta)
-            model = discretize(DEFAULT_VEHICLE.quarter_car(situation.payload),
-                               s.spatial_step_m / (speeds[j] / 3.6), hold="foh")
+            model = discretize(
+                DEFAULT_VEHICLE.quarter_car(situation.payload),
+                s.spatial_step_m / (speeds[j] / 3.6),
+                hold="foh",
+            )
             y = simulate_discrete(model, profile.heights, outputs=s.criteria)
             for k, criterion in enumerate(s.criteria):
                 assert block.damage[criterion][c, j] == pseudo_damage(y[:, k], s.basquin_beta)

@@ -181,9 +181,7 @@ def test_campaigns_succeed_on_the_workers(paper: Paper) -> None:
     assert stiff["dataset_version_id"] == a["dataset_version_id"]
     assert stiff["settings"] == a["settings"]
     assert a["vehicle_overrides"] == {} and b["vehicle_overrides"] == {}
-    print(
-        f"\n[{paper.stack.name}] login → 3 campaigns → 2 comparisons: {paper.elapsed_s:.1f} s"
-    )
+    print(f"\n[{paper.stack.name}] login → 3 campaigns → 2 comparisons: {paper.elapsed_s:.1f} s")
 
 
 def test_results_equal_the_in_process_run(paper: Paper) -> None:

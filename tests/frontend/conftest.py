@@ -72,8 +72,10 @@ class Server:
             if line.startswith("[") or "Error" in line
         ]
         return (
-            "--- last API calls ---\n" + "\n".join(calls[-lines:])
-            + "\n--- last worker lines ---\n" + "\n".join(work[-lines:])
+            "--- last API calls ---\n"
+            + "\n".join(calls[-lines:])
+            + "\n--- last worker lines ---\n"
+            + "\n".join(work[-lines:])
         )
 
     def client(self) -> httpx.Client:

@@ -746,9 +746,7 @@ def test_large_requests_are_capped_per_process_and_forged_ones_never_read(
 ) -> None:
     limited = settings.model_copy(update={"max_concurrent_large_requests": 1})
     state = types.SimpleNamespace(
-        state=types.SimpleNamespace(
-            settings=limited, read_sessionmaker=app.state.read_sessionmaker
-        )
+        state=types.SimpleNamespace(settings=limited, read_sessionmaker=app.state.read_sessionmaker)
     )
 
     async def scenario() -> None:
@@ -875,9 +873,7 @@ def test_anonymous_32_mib_bodies_are_refused_quickly_over_http_without_memory(
                 health_s.append(time.monotonic() - began)
             answers = [future.result(timeout=120) for future in futures]
         after = _rss_bytes(api.process.pid)
-        for (path, _, expected), (status, seconds, answer) in zip(
-            cases * 2, answers, strict=True
-        ):
+        for (path, _, expected), (status, seconds, answer) in zip(cases * 2, answers, strict=True):
             assert status == expected, (path, answer[:500])
             assert b"application/problem+json" in answer, answer[:500]
             assert seconds < 5.0, (path, seconds)

@@ -93,7 +93,10 @@ def test_helpers_create_private_and_tighten_what_was_readable(
 
 
 def test_an_upload_is_stored_private(
-    app: FastAPI, client: StrictClient, engineer: Actor, settings: Settings,
+    app: FastAPI,
+    client: StrictClient,
+    engineer: Actor,
+    settings: Settings,
     permissive_umask: None,
 ) -> None:
     content = b"t,a\ns,g\n" + b"".join(f"{k / 100},1\n".encode() for k in range(40))

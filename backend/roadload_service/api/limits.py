@@ -61,6 +61,7 @@ refills a minute's worth a minute): its row says nothing a missing row would not
 MAX_KEY_LENGTH = 128
 """Width of ``rate_buckets.key``; longer keys are stored as their SHA-256."""
 
+
 def _row_key(key: str) -> str:
     if len(key) <= MAX_KEY_LENGTH:
         return key

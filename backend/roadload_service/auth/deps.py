@@ -281,9 +281,7 @@ def require_signed_in(action: Action) -> Callable[..., Awaitable[Principal]]:
                 "(session cookie, or a bearer token from /auth/token) to manage keys",
             )
         if LEVELS[principal.scope] < needed:
-            raise ProblemError(
-                403, f"{action} access required; your role grants {principal.scope}"
-            )
+            raise ProblemError(403, f"{action} access required; your role grants {principal.scope}")
         return principal
 
     dependency.roadload_action = action  # type: ignore[attr-defined]
@@ -338,8 +336,6 @@ Writer = Annotated[Principal, Depends(require("write"))]
 Admin = Annotated[Principal, Depends(require("admin"))]
 SignedInReader = Annotated[Principal, Depends(require_signed_in("read"))]
 SignedInWriter = Annotated[Principal, Depends(require_signed_in("write"))]
-
-
 
 
 async def idempotency(

@@ -68,9 +68,7 @@ def test_another_origin_gets_no_cors_headers(cors_client: TestClient, admin: Act
     assert "access-control-allow-origin" not in got.headers
 
 
-def test_no_origin_is_allowed_by_default(
-    settings: Settings, engine: Engine, admin: Actor
-) -> None:
+def test_no_origin_is_allowed_by_default(settings: Settings, engine: Engine, admin: Actor) -> None:
     assert settings.cors_origins == []
     with TestClient(create_app(settings, engine=engine)) as client:
         got = client.get("/api/v1/regions", headers={"Origin": ALLOWED, **admin.headers})

@@ -9,9 +9,7 @@ from tests.service.api.conftest import Actor, StrictClient, assert_problem
 from tests.service.campaigns.test_campaigns import API, run_campaign
 
 
-def _compare(
-    client: StrictClient, actor: Actor, ids: list[int], reference: int
-) -> dict[str, Any]:
+def _compare(client: StrictClient, actor: Actor, ids: list[int], reference: int) -> dict[str, Any]:
     response = client.post(
         f"{API}/comparisons",
         json={"campaign_ids": ids, "reference_campaign_id": reference},
