@@ -143,7 +143,14 @@ def test_upload_estimate_accept_version_campaign(stack: Stack) -> None:
         )
         assert abs(error) < S0_TOLERANCE
         assert city["speed_mean"] == pytest.approx(55.0, rel=0.02)
-        assert city["speed_std"] == pytest.approx(20.0, rel=0.05)
+        # Three drives are fewer than the five a standard deviation needs (the evidence rule,
+        # ROADLOAD_EVIDENCE_MIN_DRIVES_FOR_STD): the means come from the drives, the stds are
+        # the previous version's, and the answer says so.
+        previous = dataset["road_types"]["city"]
+        for std in ("S0_std", "theta_std", "speed_std"):
+            assert city[std] == pytest.approx(previous[std], rel=1e-12), std
+        kept = {entry["road_type"]: entry for entry in version["evidence"]["kept"]}
+        assert set(kept["city"]["statistics"]) >= {"S0_std", "speed_std"}
         ids = ", ".join(str(e["id"]) for e in done)
         assert f"city: {ids}" in version["source"]
 
