@@ -1031,6 +1031,9 @@ def test_serve_creates_private_files_and_directories(tmp_path: Path, procs: Proc
             headers={"Authorization": f"Bearer {body['access_token']}"},
         )
     assert response.status_code == 201, response.text
+    # The broker's file appears with the worker's first poll of its queue (kombu creates it
+    # on connecting), which may come after the upload's answer.
+    wait_for("the broker file", lambda: (data / "broker.sqlite").exists(), 60)
     _stop_serve(serve, signal.SIGTERM, procs, log)
 
     entries = [data, *data.rglob("*")]
