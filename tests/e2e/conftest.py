@@ -235,6 +235,12 @@ def seeded_embedded_env(root: Path, **settings: str) -> dict[str, str]:
         PYTHONUNBUFFERED="1",
         **settings,
     )
+    migrate_and_seed(env)
+    return env
+
+
+def migrate_and_seed(env: dict[str, str]) -> str:
+    """Run ``roadload db upgrade --seed`` in ``env``; return what it printed (fails if it did)."""
     done = subprocess.run(
         [*roadload_exe(), "db", "upgrade", "--seed"],
         env=env,
@@ -244,7 +250,7 @@ def seeded_embedded_env(root: Path, **settings: str) -> dict[str, str]:
         check=False,
     )
     assert done.returncode == 0, done.stdout + done.stderr
-    return env
+    return done.stdout
 
 
 def api_process(env: dict[str, str], port: int, log: Path) -> Process:
@@ -298,17 +304,8 @@ def launch(
         env["ROADLOAD_DATABASE_URL"] = database.url
         env["ROADLOAD_BROKER_URL"] = f"redis://127.0.0.1:{redis_port}/0"
     data.mkdir(parents=True, exist_ok=True)
-
-    done = subprocess.run(
-        [*roadload_exe(), "db", "upgrade", "--seed"],
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=120,
-        check=False,
-    )
-    assert done.returncode == 0, done.stdout + done.stderr
-    assert "admin user created" in done.stdout, done.stdout
+    printed = migrate_and_seed(env)
+    assert "admin user created" in printed, printed
 
     port = free_port()
     base = f"http://127.0.0.1:{port}"

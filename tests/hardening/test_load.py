@@ -41,7 +41,6 @@ import asyncio
 import gc
 import math
 import os
-import subprocess
 import time
 from collections import Counter
 from collections.abc import Iterator
@@ -55,12 +54,11 @@ from roadload_cli.service_commands import WORKER_NICE
 from tests.asyncio_support import run_coroutine
 from tests.e2e.conftest import (
     ADMIN_PASSWORD,
-    NUMBA_CACHE_DIR,
-    ROADLOAD_VARS,
     START_TIMEOUT_S,
     Process,
     free_port,
     roadload_exe,
+    seeded_embedded_env,
     wait_for,
 )
 
@@ -152,31 +150,14 @@ class Service:
 def service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Service]:
     """The embedded setup as subprocesses, with the rate limits off (one client, one IP)."""
     root = tmp_path_factory.mktemp("load")
-    data = root / "data"
-    data.mkdir()
-    env = {k: v for k, v in os.environ.items() if k not in ROADLOAD_VARS}
-    env.update(
-        ROADLOAD_DATA_DIR=str(data),
-        ROADLOAD_DATABASE_URL=f"sqlite:///{data / 'roadload.db'}",
-        ROADLOAD_BROKER_URL=f"sqla+sqlite:///{root / 'broker.sqlite'}",
-        ROADLOAD_ADMIN_PASSWORD=ADMIN_PASSWORD,
+    env = seeded_embedded_env(
+        root,
         ROADLOAD_LOGIN_RATE_PER_MINUTE="0",
         ROADLOAD_SUBMIT_RATE_PER_MINUTE="0",
         # The busy campaign is sized for many windows on a fast machine and then cancelled:
         # larger than the default cap on a campaign, which is not what this test is about.
         ROADLOAD_MAX_CAMPAIGN_SAMPLES=str(10**13),
-        NUMBA_CACHE_DIR=str(NUMBA_CACHE_DIR),
-        PYTHONUNBUFFERED="1",
     )
-    done = subprocess.run(
-        [*roadload_exe(), "db", "upgrade", "--seed"],
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=120,
-        check=False,
-    )
-    assert done.returncode == 0, done.stdout + done.stderr
     port = free_port()
     base = f"http://127.0.0.1:{port}"
     started: list[Process] = []
