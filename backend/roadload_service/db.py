@@ -26,7 +26,7 @@ from sqlalchemy import (
 )
 from sqlalchemy.engine import URL, Dialect, make_url
 from sqlalchemy.exc import OperationalError
-from sqlalchemy.orm import DeclarativeBase, Session, sessionmaker
+from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column, sessionmaker
 from sqlalchemy.pool import ConnectionPoolEntry
 from sqlalchemy.types import TypeDecorator
 
@@ -89,6 +89,15 @@ class Base(DeclarativeBase):
         dict[str, Any]: JSON(),
         list[Any]: JSON(),
     }
+
+
+class IdPrimaryKey:
+    """The integer surrogate key ``id`` most tables have, declared once; first column.
+
+    ``sort_order=-1``: a mixin's columns otherwise follow the table's own.
+    """
+
+    id: Mapped[int] = mapped_column(primary_key=True, sort_order=-1)
 
 
 def delete_older_than(session: Session, column: Any, cutoff: datetime) -> int:

@@ -118,8 +118,6 @@ def create_user(session: Session, username: str, role: str, password: str) -> Us
             session.add(user)
     except IntegrityError:
         raise UserExistsError(f"user {username!r} already exists") from None
-    record(
-        session, None, "user.create", "user", user.id, username=username, role=role_value, via="cli"
-    )
+    record(session, None, "user.create", user.id, username=username, role=role_value, via="cli")
     session.commit()
     return user

@@ -104,6 +104,9 @@ async def page_params(
 
 PageDep = Annotated[Page, Depends(page_params)]
 
+OwnerFilter = Annotated[int | None, Query(description="Owner's user id.")]
+"""A list's ``owner`` query parameter: only the rows this user owns."""
+
 T = TypeVar("T")
 
 

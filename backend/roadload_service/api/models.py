@@ -7,10 +7,10 @@ from datetime import datetime
 from sqlalchemy import ForeignKey, Index, String, Text, UniqueConstraint
 from sqlalchemy.orm import Mapped, mapped_column
 
-from roadload_service.db import Base, utcnow
+from roadload_service.db import Base, IdPrimaryKey, utcnow
 
 
-class IdempotencyKey(Base):
+class IdempotencyKey(IdPrimaryKey, Base):
     """A client's ``Idempotency-Key`` on one route, and the response it got.
 
     `status_code` NULL marks a request still being processed (a concurrent retry then gets a
@@ -23,7 +23,6 @@ class IdempotencyKey(Base):
         Index(None, "created_at"),
     )
 
-    id: Mapped[int] = mapped_column(primary_key=True)
     user_id: Mapped[int] = mapped_column(ForeignKey("users.id", ondelete="CASCADE"))
     key: Mapped[str] = mapped_column(String(255))
     # Method and concrete path, e.g. "POST /api/v1/regions/3/versions".

@@ -8,10 +8,10 @@ from typing import Any
 from sqlalchemy import ForeignKey, Index, String
 from sqlalchemy.orm import Mapped, mapped_column
 
-from roadload_service.db import Base, utcnow
+from roadload_service.db import Base, IdPrimaryKey, utcnow
 
 
-class AuditEntry(Base):
+class AuditEntry(IdPrimaryKey, Base):
     """One action on one object, e.g. ``dataset_version.create`` on version 7."""
 
     __tablename__ = "audit_log"
@@ -21,7 +21,6 @@ class AuditEntry(Base):
         Index(None, "at"),
     )
 
-    id: Mapped[int] = mapped_column(primary_key=True)
     # Nullable: system actions (seed, reaper) have no actor; a deleted user keeps its history.
     actor_id: Mapped[int | None] = mapped_column(ForeignKey("users.id", ondelete="SET NULL"))
     action: Mapped[str] = mapped_column(String(64))

@@ -2,20 +2,20 @@
 
 from __future__ import annotations
 
-from datetime import datetime
 from typing import Any
 
-from sqlalchemy import func, select
+from sqlalchemy import select
 from sqlalchemy.orm import Session
 
+from roadload_service.audit.filters import AuditFilters
 from roadload_service.audit.models import AuditEntry
+from roadload_service.queries import count_of, where_given
 
 
 def record(
     session: Session,
     actor_id: int | None,
     action: str,
-    object_type: str,
     object_id: int | None,
     **detail: Any,
 ) -> AuditEntry:
@@ -28,9 +28,8 @@ def record(
     actor_id : int or None
         The user acting; None for the system.
     action : str
-        ``"<object_type>.<verb>"``, e.g. ``"vehicle.update"``.
-    object_type : str
-        E.g. ``"vehicle"``.
+        ``"<object_type>.<verb>"``, e.g. ``"vehicle.update"``; the entry's object type is the
+        part before the dot (one name, so the two can never disagree).
     object_id : int or None
         The object's id.
     **detail
@@ -41,48 +40,32 @@ def record(
     AuditEntry
         The pending entry.
     """
+    kind, dot, verb = action.partition(".")
+    if not (kind and dot and verb):
+        raise ValueError(f"an audit action is '<object_type>.<verb>', got {action!r}")
     entry = AuditEntry(
-        actor_id=actor_id,
-        action=action,
-        object_type=object_type,
-        object_id=object_id,
-        detail=detail,
+        actor_id=actor_id, action=action, object_type=kind, object_id=object_id, detail=detail
     )
     session.add(entry)
     return entry
 
 
 def list_entries(
-    session: Session,
-    *,
-    limit: int,
-    offset: int,
-    actor_id: int | None = None,
-    object_type: str | None = None,
-    object_id: int | None = None,
-    action: str | None = None,
-    since: datetime | None = None,
-    until: datetime | None = None,
+    session: Session, filters: AuditFilters, *, limit: int, offset: int
 ) -> tuple[list[AuditEntry], int]:
-    """Return a page of audit entries, newest first, and the number matching the filters.
-
-    ``since`` is inclusive and ``until`` exclusive.
-    """
-    query = select(AuditEntry)
-    if actor_id is not None:
-        query = query.where(AuditEntry.actor_id == actor_id)
-    if object_type is not None:
-        query = query.where(AuditEntry.object_type == object_type)
-    if object_id is not None:
-        query = query.where(AuditEntry.object_id == object_id)
-    if action is not None:
-        query = query.where(AuditEntry.action == action)
-    if since is not None:
-        query = query.where(AuditEntry.at >= since)
-    if until is not None:
-        query = query.where(AuditEntry.at < until)
-    total = session.scalar(select(func.count()).select_from(query.subquery())) or 0
+    """Return a page of audit entries, newest first, and the number matching ``filters``."""
+    query = where_given(
+        select(AuditEntry),
+        (AuditEntry.actor_id, filters.actor_id),
+        (AuditEntry.object_type, filters.object_type),
+        (AuditEntry.object_id, filters.object_id),
+        (AuditEntry.action, filters.action),
+    )
+    if filters.since is not None:
+        query = query.where(AuditEntry.at >= filters.since)
+    if filters.until is not None:
+        query = query.where(AuditEntry.at < filters.until)
     rows = session.scalars(
         query.order_by(AuditEntry.at.desc(), AuditEntry.id.desc()).limit(limit).offset(offset)
     ).all()
-    return list(rows), total
+    return list(rows), count_of(session, query)

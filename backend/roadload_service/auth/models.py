@@ -8,7 +8,7 @@ from enum import StrEnum
 from sqlalchemy import Boolean, CheckConstraint, ForeignKey, Index, Integer, String
 from sqlalchemy.orm import Mapped, mapped_column
 
-from roadload_service.db import Base, one_of, utcnow
+from roadload_service.db import Base, IdPrimaryKey, one_of, utcnow
 
 
 class Role(StrEnum):
@@ -27,13 +27,12 @@ class KeyScope(StrEnum):
     ADMIN = "admin"
 
 
-class User(Base):
+class User(IdPrimaryKey, Base):
     """A person signing in to the dashboard or owning API keys."""
 
     __tablename__ = "users"
     __table_args__ = (CheckConstraint(one_of("role", Role), name="role"),)
 
-    id: Mapped[int] = mapped_column(primary_key=True)
     username: Mapped[str] = mapped_column(String(64), unique=True)
     password_hash: Mapped[str] = mapped_column(String(255))
     role: Mapped[str] = mapped_column(String(16), default=Role.VIEWER.value)
@@ -45,7 +44,7 @@ class User(Base):
     session_epoch: Mapped[int] = mapped_column(Integer, default=0, server_default="0")
 
 
-class ApiKey(Base):
+class ApiKey(IdPrimaryKey, Base):
     """A key a system sends as ``X-API-Key`` or bearer token; only its hash is stored."""
 
     __tablename__ = "api_keys"
@@ -54,7 +53,6 @@ class ApiKey(Base):
         Index(None, "owner_id"),
     )
 
-    id: Mapped[int] = mapped_column(primary_key=True)
     owner_id: Mapped[int] = mapped_column(ForeignKey("users.id", ondelete="CASCADE"))
     name: Mapped[str] = mapped_column(String(128))
     # The hash is looked up on every request, hence unique (and so indexed).

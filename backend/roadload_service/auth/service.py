@@ -18,6 +18,7 @@ from roadload_service.audit.service import record
 from roadload_service.auth.models import ApiKey, KeyScope, RevokedToken, Role, User
 from roadload_service.auth.tokens import TokenClaims
 from roadload_service.db import delete_older_than
+from roadload_service.queries import get_or_raise, page_of, where_given
 from roadload_service.security import (
     generate_api_key,
     hash_password,
@@ -72,10 +73,7 @@ def list_users(session: Session, *, limit: int, offset: int) -> tuple[list[User]
 
 def get_user(session: Session, user_id: int) -> User:
     """Return user ``user_id``; raise `NotFoundError` if missing."""
-    user = session.get(User, user_id)
-    if user is None:
-        raise NotFoundError(f"no user {user_id}")
-    return user
+    return get_or_raise(session, User, user_id, NotFoundError, "user")
 
 
 def create_user(
@@ -94,7 +92,7 @@ def create_user(
             session.add(user)
     except IntegrityError as exc:
         raise ConflictError(f"username {username!r} is taken") from exc
-    record(session, actor_id, "user.create", "user", user.id, username=username, role=role.value)
+    record(session, actor_id, "user.create", user.id, username=username, role=role.value)
     session.commit()
     return user
 
@@ -143,7 +141,7 @@ def update_user(
         user.session_epoch += 1
         changes["sessions_ended"] = True
     if changes:
-        record(session, actor_id, "user.update", "user", user.id, changes=changes)
+        record(session, actor_id, "user.update", user.id, changes=changes)
     session.commit()
     return user
 
@@ -200,7 +198,6 @@ def create_api_key(
         session,
         actor_id,
         "api_key.create",
-        "api_key",
         key.id,
         owner_id=owner.id,
         name=name,
@@ -214,27 +211,20 @@ def list_api_keys(
     session: Session, *, owner_id: int | None, limit: int, offset: int
 ) -> tuple[list[ApiKey], int]:
     """Return a page of keys (of one owner, or everyone's when ``owner_id`` is None)."""
-    query = select(ApiKey)
-    if owner_id is not None:
-        query = query.where(ApiKey.owner_id == owner_id)
-    total = session.scalar(select(func.count()).select_from(query.subquery())) or 0
-    rows = session.scalars(query.order_by(ApiKey.id).limit(limit).offset(offset)).all()
-    return list(rows), total
+    query = where_given(select(ApiKey), (ApiKey.owner_id, owner_id))
+    return page_of(session, query, limit, offset, ApiKey.id)
 
 
 def get_api_key(session: Session, key_id: int) -> ApiKey:
     """Return key ``key_id``; raise `NotFoundError` if missing."""
-    key = session.get(ApiKey, key_id)
-    if key is None:
-        raise NotFoundError(f"no API key {key_id}")
-    return key
+    return get_or_raise(session, ApiKey, key_id, NotFoundError, "API key")
 
 
 def revoke_api_key(session: Session, key: ApiKey, *, actor_id: int) -> ApiKey:
     """Mark ``key`` revoked (idempotent: an already revoked key keeps its time) and commit."""
     if key.revoked_at is None:
         key.revoked_at = datetime.now(UTC)
-        record(session, actor_id, "api_key.revoke", "api_key", key.id, owner_id=key.owner_id)
+        record(session, actor_id, "api_key.revoke", key.id, owner_id=key.owner_id)
         session.commit()
     return key
 
@@ -289,7 +279,7 @@ def sign_out(session: Session, user_id: int, claims: TokenClaims | None, *, via:
     if claims is not None and claims.revocation_id is not None:
         _add_revocation(session, claims, claims.revocation_id)
         revoked = True
-    record(session, user_id, "user.logout", "user", user_id, via=via, token_revoked=revoked)
+    record(session, user_id, "user.logout", user_id, via=via, token_revoked=revoked)
     session.commit()
     return revoked
 

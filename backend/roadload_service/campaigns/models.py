@@ -20,11 +20,11 @@ from sqlalchemy import (
 )
 from sqlalchemy.orm import Mapped, mapped_column
 
-from roadload_service.db import Base, one_of, utcnow
+from roadload_service.db import Base, IdPrimaryKey, one_of, utcnow
 from roadload_service.jobs.models import UnitMixin
 
 
-class Campaign(Base):
+class Campaign(IdPrimaryKey, Base):
     """A simulated campaign: one vehicle over one dataset version with given settings.
 
     The vehicle is copied (`vehicle_snapshot`, the ``vehicle.json`` form after overrides) so a
@@ -41,7 +41,6 @@ class Campaign(Base):
         Index(None, "parent_id"),
     )
 
-    id: Mapped[int] = mapped_column(primary_key=True)
     name: Mapped[str] = mapped_column(String(128), default="")
     owner_id: Mapped[int] = mapped_column(ForeignKey("users.id", ondelete="RESTRICT"))
     dataset_version_id: Mapped[int] = mapped_column(
@@ -64,7 +63,7 @@ class Campaign(Base):
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
 
 
-class CampaignChunk(Base):
+class CampaignChunk(IdPrimaryKey, Base):
     """The stored result of one chunk of customers, written once.
 
     Unique per (campaign, chunk index): a redelivered task that finishes twice cannot write a
@@ -80,7 +79,6 @@ class CampaignChunk(Base):
         ),
     )
 
-    id: Mapped[int] = mapped_column(primary_key=True)
     campaign_id: Mapped[int] = mapped_column(ForeignKey("campaigns.id", ondelete="CASCADE"))
     chunk_index: Mapped[int]
     # Inclusive range of the simulated-customer indices the chunk holds.
@@ -91,7 +89,7 @@ class CampaignChunk(Base):
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
 
 
-class Comparison(Base):
+class Comparison(IdPrimaryKey, Base):
     """A comparison of campaigns against a reference at a design quantile."""
 
     __tablename__ = "comparisons"
@@ -103,7 +101,6 @@ class Comparison(Base):
         Index(None, "reference_campaign_id"),
     )
 
-    id: Mapped[int] = mapped_column(primary_key=True)
     owner_id: Mapped[int] = mapped_column(ForeignKey("users.id", ondelete="RESTRICT"))
     reference_campaign_id: Mapped[int] = mapped_column(
         ForeignKey("campaigns.id", ondelete="CASCADE")

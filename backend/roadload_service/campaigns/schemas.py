@@ -156,6 +156,10 @@ class CampaignCreate(CampaignSettingsIn):
         None, ge=1, description="Simulated customers per task; the result does not depend on it."
     )
 
+    def campaign_fields(self) -> dict[str, Any]:
+        """Return the fields that are not settings, by name (`create_campaign`'s arguments)."""
+        return {name: value for name, value in self if name not in self.setting_names}
+
 
 class VariantCreate(NulFreeModel):
     """Body of ``POST /campaigns/{id}/variants``: what changes; everything else is shared."""

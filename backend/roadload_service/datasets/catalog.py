@@ -121,7 +121,7 @@ def create_region_with_version(
         session.rollback()
         raise RegionExistsError(f"a region named {name!r} exists") from exc
     try:
-        record(session, actor_id, "region.create", "region", region.id, name=name)
+        record(session, actor_id, "region.create", region.id, name=name)
         version = create_dataset_version(
             session, name, data, author_id=actor_id, reason=reason, data_dir=data_dir, source=source
         )
@@ -173,7 +173,6 @@ def add_version(
                 session,
                 actor_id,
                 "dataset_version.import",
-                "dataset_version",
                 version.id,
                 region=region.name,
                 number=version.number,

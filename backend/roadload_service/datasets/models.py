@@ -25,19 +25,18 @@ from sqlalchemy.engine import Connection
 from sqlalchemy.orm import Mapped, Mapper, mapped_column, relationship
 
 from roadload import PAYLOADS, ROAD_TYPES
-from roadload_service.db import Base, one_of, utcnow
+from roadload_service.db import Base, IdPrimaryKey, one_of, utcnow
 
 
 class DatasetImmutableError(RuntimeError):
     """An attempt to change or delete a stored dataset version."""
 
 
-class Region(Base):
+class Region(IdPrimaryKey, Base):
     """A market region, e.g. ``"A"``; its data lives in numbered versions."""
 
     __tablename__ = "regions"
 
-    id: Mapped[int] = mapped_column(primary_key=True)
     name: Mapped[str] = mapped_column(String(64), unique=True)
     description: Mapped[str] = mapped_column(Text, default="")
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
@@ -47,7 +46,7 @@ class Region(Base):
     )
 
 
-class DatasetVersion(Base):
+class DatasetVersion(IdPrimaryKey, Base):
     """Version ``number`` of a region's dataset (1, 2, ... per region), never changed.
 
     The survey's individual answers (respondents × 15 shares) are an array, so they live in an
@@ -64,7 +63,6 @@ class DatasetVersion(Base):
         Index(None, "created_at"),
     )
 
-    id: Mapped[int] = mapped_column(primary_key=True)
     region_id: Mapped[int] = mapped_column(ForeignKey("regions.id", ondelete="RESTRICT"))
     number: Mapped[int]
     parent_id: Mapped[int | None] = mapped_column(
@@ -92,7 +90,7 @@ class DatasetVersion(Base):
     )
 
 
-class RoadTypeStatsRow(Base):
+class RoadTypeStatsRow(IdPrimaryKey, Base):
     """Road statistics of one road type in one dataset version (units of reference_campaign)."""
 
     __tablename__ = "dataset_road_stats"
@@ -101,7 +99,6 @@ class RoadTypeStatsRow(Base):
         CheckConstraint(one_of("road_type", ROAD_TYPES), name="road_type"),
     )
 
-    id: Mapped[int] = mapped_column(primary_key=True)
     version_id: Mapped[int] = mapped_column(ForeignKey("dataset_versions.id", ondelete="RESTRICT"))
     road_type: Mapped[str] = mapped_column(String(16))
     s0_mean_m3: Mapped[float]
@@ -112,7 +109,7 @@ class RoadTypeStatsRow(Base):
     speed_std_kmh: Mapped[float]
 
 
-class UsageRow(Base):
+class UsageRow(IdPrimaryKey, Base):
     """Mean share of mileage of one situation (road type × payload) in one version, percent."""
 
     __tablename__ = "dataset_usage"
@@ -122,7 +119,6 @@ class UsageRow(Base):
         CheckConstraint(one_of("payload", PAYLOADS), name="payload"),
     )
 
-    id: Mapped[int] = mapped_column(primary_key=True)
     version_id: Mapped[int] = mapped_column(ForeignKey("dataset_versions.id", ondelete="RESTRICT"))
     road_type: Mapped[str] = mapped_column(String(16))
     payload: Mapped[str] = mapped_column(String(8))

@@ -258,7 +258,6 @@ def create_dataset_version(
                 session,
                 author_id,
                 "dataset_version.create",
-                "dataset_version",
                 version.id,
                 region=region_name,
                 number=version.number,

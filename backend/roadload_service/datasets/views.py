@@ -9,7 +9,7 @@ from __future__ import annotations
 import json
 from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, Query, Request, Response
+from fastapi import APIRouter, Depends, Query, Request, Response
 from fastapi.responses import JSONResponse, PlainTextResponse
 from starlette.concurrency import run_in_threadpool
 
@@ -19,7 +19,8 @@ from roadload_service.api.deps import PageDep, SessionDep, SettingsDep, paginate
 from roadload_service.api.errors import ProblemError
 from roadload_service.api.idempotency import fingerprint_of
 from roadload_service.api.text import NulFreeStr, require_nul_free
-from roadload_service.auth.deps import Admin, DeferredIdempotencyDep, IdempotencyDep, Reader
+from roadload_service.auth.contexts import AdminSubmission, ReaderListing
+from roadload_service.auth.deps import Admin, DeferredIdempotencyDep, Reader
 from roadload_service.datasets import catalog, formats
 from roadload_service.datasets.models import DatasetVersion, Region
 from roadload_service.datasets.schemas import (
@@ -104,6 +105,16 @@ def _version(session: SessionDep, region_id: int, number: int) -> DatasetVersion
         raise _not_found(exc) from exc
 
 
+def _read_version(
+    region_id: int, number: int, principal: Reader, session: SessionDep
+) -> DatasetVersion:
+    """Version ``number`` of region ``region_id`` for a reader: what its read routes show."""
+    return _version(session, region_id, number)
+
+
+VersionDep = Annotated[DatasetVersion, Depends(_read_version)]
+
+
 @router.get("", response_model=RegionList, summary="List regions with their latest version.")
 def list_regions(principal: Reader, session: SessionDep, page: PageDep) -> dict[str, Any]:
     """Return a page of regions ordered by name."""
@@ -119,32 +130,23 @@ def list_regions(principal: Reader, session: SessionDep, page: PageDep) -> dict[
     summary="Create a region with its first dataset version (admin).",
     responses={409: {"description": "Name taken."}, 422: {"description": "Invalid dataset."}},
 )
-def create_region(
-    body: RegionCreate,
-    principal: Admin,
-    session: SessionDep,
-    settings: SettingsDep,
-    idem: IdempotencyDep,
-    request: Request,
-) -> Response:
+def create_region(body: RegionCreate, sub: AdminSubmission) -> Response:
     """Validate the dataset, then store the region and version 1 together (or nothing)."""
     try:
+        # The body's other fields (name, description, reason, source) are the service's
+        # arguments of the same names.
         region, _ = catalog.create_region_with_version(
-            session,
-            name=body.name,
-            description=body.description,
+            sub.session,
             data=body.dataset,
-            reason=body.reason,
-            source=body.source,
-            actor_id=principal.user.id,
-            data_dir=settings.data_dir,
+            actor_id=sub.user_id,
+            data_dir=sub.settings.data_dir,
+            **body.model_dump(exclude={"dataset"}),
         )
     except catalog.RegionExistsError as exc:
         raise ProblemError(409, str(exc)) from exc
     except DatasetError as exc:
         raise _invalid_dataset(exc) from exc
-    location = str(request.url_for("get_region", region_id=region.id).path)
-    return idem.respond(201, _region_out(region, 1), location)
+    return sub.respond(201, _region_out(region, 1), "get_region", region_id=region.id)
 
 
 @router.get("/{region_id}", response_model=RegionOut, summary="One region.")
@@ -159,17 +161,13 @@ def get_region(region_id: int, principal: Reader, session: SessionDep) -> Region
     response_model=VersionList,
     summary="A region's versions, newest first.",
 )
-def list_versions(
-    region_id: int, principal: Reader, session: SessionDep, page: PageDep
-) -> dict[str, Any]:
+def list_versions(region_id: int, listing: ReaderListing) -> dict[str, Any]:
     """Return a page of versions."""
     try:
-        rows, total = catalog.list_versions(
-            session, region_id, limit=page.limit, offset=page.offset
-        )
+        out = VersionOut.model_validate
+        return listing.answer(catalog.list_versions, out, region_id=region_id)
     except NotFoundError as exc:
         raise _not_found(exc) from exc
-    return paginated([VersionOut.model_validate(v) for v in rows], total, page)
 
 
 def _store(
@@ -210,29 +208,21 @@ def _store(
         "invalid one is a 422 naming the problem and nothing is stored."
     ),
 )
-def create_version(
-    region_id: int,
-    body: VersionCreate,
-    principal: Admin,
-    session: SessionDep,
-    settings: SettingsDep,
-    idem: IdempotencyDep,
-    request: Request,
-) -> Response:
+def create_version(region_id: int, body: VersionCreate, sub: AdminSubmission) -> Response:
     """Store a new version numbered one above the latest."""
-    region = _region(session, region_id)
+    region = _region(sub.session, region_id)
     version = _store(
-        session,
-        settings,
-        principal,
+        sub.session,
+        sub.settings,
+        sub.principal,
         region,
         body.dataset,
         reason=body.reason,
         source=body.source,
         via="api",
     )
-    return idem.respond(
-        201, VersionOut.model_validate(version), _version_location(request, version)
+    return sub.idem.respond(
+        201, VersionOut.model_validate(version), _version_location(sub.request, version)
     )
 
 
@@ -241,11 +231,8 @@ def create_version(
     response_model=VersionDetail,
     summary="One version with its tables.",
 )
-def get_version(
-    region_id: int, number: int, principal: Reader, session: SessionDep
-) -> VersionDetail:
+def get_version(version: VersionDep) -> VersionDetail:
     """Return version ``number`` of the region (metadata and tables, no survey rows)."""
-    version = _version(session, region_id, number)
     return VersionDetail(
         **VersionOut.model_validate(version).model_dump(), dataset=version_document(version)
     )
@@ -287,15 +274,11 @@ def diff(region_id: int, a: int, b: int, principal: Reader, session: SessionDep)
     },
 )
 def export_version(
-    region_id: int,
-    number: int,
-    principal: Reader,
-    session: SessionDep,
+    version: VersionDep,
     settings: SettingsDep,
     format: Annotated[Literal["json", "csv"], Query()] = "json",
 ) -> Response:
     """Return the version in the requested format, as a download."""
-    version = _version(session, region_id, number)
     filename = f"region-{version.region.name}-v{version.number}"
     if format == "csv":
         return PlainTextResponse(
@@ -406,13 +389,10 @@ async def import_version(
     responses={200: {"content": {"text/csv": {"schema": {"type": "string"}}}}},
     response_class=PlainTextResponse,
 )
-def download_survey(
-    region_id: int, number: int, principal: Reader, session: SessionDep, settings: SettingsDep
-) -> Response:
+def download_survey(version: VersionDep, settings: SettingsDep) -> Response:
     """Return the survey rows, one respondent per line."""
-    version = _version(session, region_id, number)
     if version.survey_path is None:
-        raise ProblemError(404, f"version {number} has no survey rows")
+        raise ProblemError(404, f"version {version.number} has no survey rows")
     try:
         rows = catalog.full_document(version, settings.data_dir)["survey_rows"]
     except SurveyFileError as exc:

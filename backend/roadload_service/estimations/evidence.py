@@ -66,6 +66,14 @@ def _accepted_others(session: Session, row: Estimation) -> list[Estimation]:
     )
 
 
+def _evidence_of(source: Measurement | Estimation) -> dict[str, Any]:
+    """Return what an accepted estimation is evidence of: its measurement's region and road type.
+
+    ``source`` is the measurement (when accepting) or an accepted estimation, which keeps them.
+    """
+    return {"region_id": source.region_id, "road_type": source.road_type}
+
+
 def accept_estimation(session: Session, row: Estimation, *, actor_id: int) -> Estimation:
     """Make a succeeded estimation the evidence of its measurement, replacing an earlier one.
 
@@ -128,12 +136,10 @@ def accept_estimation(session: Session, row: Estimation, *, actor_id: int) -> Es
             session,
             actor_id,
             "estimation.unaccept",
-            "estimation",
             earlier.id,
             measurement_id=measurement.id,
             replaced_by=row.id,
-            region_id=earlier.region_id,
-            road_type=earlier.road_type,
+            **_evidence_of(earlier),
             reason="another estimation of the same measurement was accepted: one upload is "
             "one drive",
         )
@@ -143,12 +149,7 @@ def accept_estimation(session: Session, row: Estimation, *, actor_id: int) -> Es
         result = session.execute(
             update(Estimation)
             .where(Estimation.id == row.id, Estimation.accepted_at.is_(None))
-            .values(
-                accepted_at=utcnow(),
-                accepted_by=actor_id,
-                region_id=measurement.region_id,
-                road_type=measurement.road_type,
-            )
+            .values(accepted_at=utcnow(), accepted_by=actor_id, **_evidence_of(measurement))
             .execution_options(synchronize_session=False)
         )
     except IntegrityError:
@@ -164,11 +165,9 @@ def accept_estimation(session: Session, row: Estimation, *, actor_id: int) -> Es
         session,
         actor_id,
         "estimation.accept",
-        "estimation",
         row.id,
         measurement_id=measurement.id,
-        region_id=measurement.region_id,
-        road_type=measurement.road_type,
+        **_evidence_of(measurement),
         s0_m3=row.s0_m3,
         theta=row.theta,
         mean_speed_kmh=row.mean_speed_kmh,
@@ -493,7 +492,6 @@ def version_from_estimations(
         session,
         actor_id,
         "dataset_version.from_estimations",
-        "dataset_version",
         version.id,
         region=region.name,
         number=version.number,

@@ -13,13 +13,13 @@ from sqlalchemy import Boolean, CheckConstraint, ForeignKey, Index, String, fals
 from sqlalchemy.orm import Mapped, mapped_column
 
 from roadload import PAYLOADS, ROAD_TYPES
-from roadload_service.db import Base, one_of, utcnow
+from roadload_service.db import Base, IdPrimaryKey, one_of, utcnow
 
 ACCEPTED_PER_MEASUREMENT_INDEX = "ux_estimations_accepted_measurement"
 """The partial unique index that keeps one accepted estimation per measurement."""
 
 
-class Estimation(Base):
+class Estimation(IdPrimaryKey, Base):
     """A road estimated from a measurement by a worker, and whether it was accepted.
 
     The vehicle is copied (`vehicle_snapshot`) so editing the vehicle later never changes what
@@ -49,7 +49,6 @@ class Estimation(Base):
         ),
     )
 
-    id: Mapped[int] = mapped_column(primary_key=True)
     owner_id: Mapped[int] = mapped_column(ForeignKey("users.id", ondelete="RESTRICT"))
     # SET NULL: deleting a recording keeps the statistics estimated (and accepted) from it.
     measurement_id: Mapped[int | None] = mapped_column(

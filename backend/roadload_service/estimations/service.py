@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from sqlalchemy import func, select
+from sqlalchemy import select
 from sqlalchemy.orm import Session, sessionmaker
 
 # Every table, so foreign keys to users, vehicles, regions resolve in a worker process.
@@ -34,6 +34,7 @@ from roadload_service.jobs.flow import add_units, send_new
 from roadload_service.jobs.models import Job, JobKind, JobStatus
 from roadload_service.measurements import parsing
 from roadload_service.measurements.models import Measurement
+from roadload_service.queries import count_of, where_given
 from roadload_service.settings import Settings
 from roadload_service.vehicles.service import core_vehicle
 
@@ -226,18 +227,17 @@ def list_estimations(
     accepted: bool | None = None,
 ) -> tuple[list[dict[str, Any]], int]:
     """Return a page of estimations (newest first) matching the filters, and their number."""
-    query = select(Estimation, Job).outerjoin(Job, Job.id == Estimation.job_id)
-    if owner_id is not None:
-        query = query.where(Estimation.owner_id == owner_id)
-    if measurement_id is not None:
-        query = query.where(Estimation.measurement_id == measurement_id)
-    if status is not None:
-        query = query.where(Job.status == status)
+    query = where_given(
+        select(Estimation, Job).outerjoin(Job, Job.id == Estimation.job_id),
+        (Estimation.owner_id, owner_id),
+        (Estimation.measurement_id, measurement_id),
+        (Job.status, status),
+    )
     if accepted is not None:
         query = query.where(
             Estimation.accepted_at.is_not(None) if accepted else Estimation.accepted_at.is_(None)
         )
-    total = session.scalar(select(func.count()).select_from(query.subquery())) or 0
+    total = count_of(session, query)
     rows = session.execute(
         query.order_by(Estimation.created_at.desc(), Estimation.id.desc())
         .limit(limit)

@@ -7,17 +7,20 @@ not found → 404 (422 for ids named in a body), invalid input → 422, wrong st
 from __future__ import annotations
 
 import io
-from contextlib import AbstractContextManager
+from dataclasses import dataclass
 from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, Query, Request, Response
+import numpy as np
+import numpy.typing as npt
+from fastapi import APIRouter, Depends, Query, Response
 from pydantic import BaseModel
 
 from roadload import write_opencrg, write_profile_csv
-from roadload_service.api.deps import PageDep, SessionDep, SettingsDep, paginated
+from roadload_service.api.deps import OwnerFilter, SessionDep, SettingsDep
 from roadload_service.api.errors import ProblemError
 from roadload_service.api.limits import check_submit_rate
-from roadload_service.auth.deps import Admin, IdempotencyDep, Reader, Writer, owned_or_admin
+from roadload_service.auth.contexts import AdminSubmission, ReaderListing, WriterSubmission
+from roadload_service.auth.deps import Reader, Writer, owned_or_admin
 from roadload_service.datasets import catalog
 from roadload_service.datasets.schemas import VersionOut
 from roadload_service.datasets.service import (
@@ -36,7 +39,7 @@ from roadload_service.estimations.schemas import (
     FromEstimations,
     VersionFromEstimationsOut,
 )
-from roadload_service.jobs.http import accepted, service_errors
+from roadload_service.jobs.http import JobRoutes, accepted, add_job_routes, kind_errors
 from roadload_service.jobs.limits import check_active_jobs
 from roadload_service.jobs.models import JobStatus
 
@@ -53,13 +56,9 @@ class Figure(BaseModel):
     layout: dict[str, Any]
 
 
-def _service_errors(not_found: int = 404) -> AbstractContextManager[None]:
-    return service_errors(
-        service.EstimationNotFoundError,
-        service.EstimationInputError,
-        "Invalid estimation input",
-        not_found_status=not_found,
-    )
+_service_errors = kind_errors(
+    service.EstimationNotFoundError, service.EstimationInputError, "Invalid estimation input"
+)
 
 
 def _get(session: SessionDep, estimation_id: int) -> Estimation:
@@ -85,81 +84,56 @@ def _out(session: SessionDep, estimation_id: int) -> EstimationOut:
         "of campaigns apply (429)."
     ),
 )
-def create_estimation(
-    body: EstimationCreate,
-    principal: Writer,
-    session: SessionDep,
-    settings: SettingsDep,
-    idem: IdempotencyDep,
-    request: Request,
-) -> Response:
+def create_estimation(body: EstimationCreate, sub: WriterSubmission) -> Response:
     """Check, store and enqueue an estimation."""
+    session, settings = sub.session, sub.settings
     # A job submission like a campaign's: the user's rate and active-job limits (429).
-    check_submit_rate(request, principal.user.id)
+    check_submit_rate(sub.request, sub.user_id)
     try:
-        check_active_jobs(session, settings, principal.user.id)
+        check_active_jobs(session, settings, sub.user_id)
     finally:
         session.commit()  # end the count's read before the service's write transaction
-    with _service_errors(not_found=422):
-        row = service.create_estimation(
-            session,
-            settings,
-            owner_id=principal.user.id,
-            measurement_id=body.measurement_id,
-            vehicle_id=body.vehicle_id,
-            payload=body.payload,
-            smoother=body.smoother,
-            time_varying=body.time_varying,
-            calibrate=body.calibrate,
-        )
-    return accepted(idem, request, _out(session, row.id), "get_estimation", estimation_id=row.id)
+    # The body's fields are the service's arguments of the same names.
+    with _service_errors(not_found_status=422):
+        row = service.create_estimation(session, settings, owner_id=sub.user_id, **dict(body))
+    return accepted(sub, _out(session, row.id), "get_estimation", estimation_id=row.id)
 
 
 @router.get("", response_model=EstimationList, summary="List estimations, newest first.")
 def list_estimations(
-    principal: Reader,
-    session: SessionDep,
-    page: PageDep,
-    owner: Annotated[int | None, Query(description="Owner's user id.")] = None,
+    listing: ReaderListing,
+    owner: OwnerFilter = None,
     measurement_id: Annotated[int | None, Query()] = None,
     status: Annotated[JobStatus | None, Query()] = None,
     accepted: Annotated[bool | None, Query()] = None,
 ) -> dict[str, Any]:
     """Return a page of estimations matching the filters."""
-    items, total = service.list_estimations(
-        session,
-        limit=page.limit,
-        offset=page.offset,
+    return listing.answer(
+        service.list_estimations,
+        EstimationOut.model_validate,
         owner_id=owner,
         measurement_id=measurement_id,
         status=status.value if status is not None else None,
         accepted=accepted,
     )
-    return paginated([EstimationOut.model_validate(i) for i in items], total, page)
 
 
-@router.get(
-    "/{estimation_id}",
-    response_model=EstimationOut,
-    summary="An estimation: status, progress and, once done, S0, θ, speed, IRI, ISO class.",
+add_job_routes(
+    router,
+    JobRoutes(
+        noun="estimation",
+        path="/{estimation_id}",
+        out_model=EstimationOut,
+        out=_out,
+        owner_of=lambda session, estimation_id: _get(session, estimation_id).owner_id,
+        # Estimations keep no files a cancel would touch: the settings are not needed.
+        cancel=lambda session, _settings, estimation_id: service.cancel_estimation(
+            session, estimation_id
+        ),
+        errors=_service_errors,
+        get_summary="An estimation: status, progress and, once done, S0, θ, speed, IRI, ISO class.",
+    ),
 )
-def get_estimation(estimation_id: int, principal: Reader, session: SessionDep) -> EstimationOut:
-    """Return estimation ``estimation_id``."""
-    return _out(session, estimation_id)
-
-
-@router.post(
-    "/{estimation_id}/cancel",
-    response_model=EstimationOut,
-    summary="Ask a queued or running estimation to stop (owner or admin; 409 when finished).",
-)
-def cancel_estimation(estimation_id: int, principal: Writer, session: SessionDep) -> EstimationOut:
-    """Set the cooperative cancel flag; an estimation no worker started is cancelled at once."""
-    row = _get(session, estimation_id)
-    owned_or_admin(principal, row.owner_id)
-    with _service_errors():
-        service.cancel_estimation(session, estimation_id)
-    return _out(session, estimation_id)
 
 
 @router.post(
@@ -177,7 +151,19 @@ def accept_estimation(estimation_id: int, principal: Writer, session: SessionDep
     return _out(session, estimation_id)
 
 
-def _profile(session: SessionDep, settings: SettingsDep, estimation_id: int) -> Any:
+@dataclass(frozen=True)
+class _Profile:
+    """A succeeded estimation (detached) and its profile: heights (m) every ``step`` m."""
+
+    row: Estimation
+    heights: npt.NDArray[np.float64]
+    step: float
+
+
+def _profile(
+    estimation_id: int, principal: Reader, session: SessionDep, settings: SettingsDep
+) -> _Profile:
+    """Read estimation ``estimation_id``'s profile: the dependency of every route showing it."""
     row = _get(session, estimation_id)
     # Detached, then the transaction ends: the file is read and the figure computed with no
     # transaction open (a rollback would otherwise expire the row and reload it in a new one).
@@ -185,7 +171,10 @@ def _profile(session: SessionDep, settings: SettingsDep, estimation_id: int) -> 
     session.rollback()
     with _service_errors():
         heights, step = service.load_profile(settings, row)
-    return row, heights, step
+    return _Profile(row, heights, step)
+
+
+ProfileDep = Annotated[_Profile, Depends(_profile)]
 
 
 @router.get(
@@ -194,23 +183,19 @@ def _profile(session: SessionDep, settings: SettingsDep, estimation_id: int) -> 
     responses={200: {"content": {"text/csv": {}, "text/plain": {}}}},
 )
 def get_profile(
-    estimation_id: int,
-    principal: Reader,
-    session: SessionDep,
-    settings: SettingsDep,
+    profile: ProfileDep,
     format: Annotated[Literal["csv", "crg"], Query(description="csv or crg.")] = "csv",
 ) -> Response:
     """Write the profile with the core's writers."""
-    row, heights, step = _profile(session, settings, estimation_id)
-    out = io.StringIO()
+    row, out = profile.row, io.StringIO()
     if format == "csv":
-        write_profile_csv(out, heights, step)
+        write_profile_csv(out, profile.heights, profile.step)
         media = "text/csv"
     else:
         write_opencrg(
             out,
-            heights,
-            step,
+            profile.heights,
+            profile.step,
             comment=(
                 f"roadload estimation {row.id} of measurement {row.measurement_id}: "
                 f"S0={row.s0_m3:.4g} m^3, mean speed {row.mean_speed_kmh:.1f} km/h"
@@ -230,12 +215,9 @@ def get_profile(
     response_model=Figure,
     summary="Plotly figure: the estimate's PSD, the fitted ISO line and the ISO class bands.",
 )
-def plot_psd(
-    estimation_id: int, principal: Reader, session: SessionDep, settings: SettingsDep
-) -> dict[str, Any]:
+def plot_psd(profile: ProfileDep) -> dict[str, Any]:
     """Return the PSD figure."""
-    row, heights, step = _profile(session, settings, estimation_id)
-    return plots.psd_figure(heights, step, float(row.s0_m3 or 0.0))
+    return plots.psd_figure(profile.heights, profile.step, float(profile.row.s0_m3 or 0.0))
 
 
 @router.get(
@@ -243,12 +225,9 @@ def plot_psd(
     response_model=Figure,
     summary="Plotly figure: the estimated profile against distance (decimated).",
 )
-def plot_profile(
-    estimation_id: int, principal: Reader, session: SessionDep, settings: SettingsDep
-) -> dict[str, Any]:
+def plot_profile(profile: ProfileDep) -> dict[str, Any]:
     """Return the profile figure."""
-    _, heights, step = _profile(session, settings, estimation_id)
-    return plots.profile_figure(heights, step)
+    return plots.profile_figure(profile.heights, profile.step)
 
 
 @regions_router.post(
@@ -268,22 +247,16 @@ def plot_profile(
     ),
 )
 def create_version_from_estimations(
-    region_id: int,
-    body: FromEstimations,
-    principal: Admin,
-    session: SessionDep,
-    settings: SettingsDep,
-    idem: IdempotencyDep,
-    request: Request,
+    region_id: int, body: FromEstimations, sub: AdminSubmission
 ) -> Response:
     """Aggregate the accepted evidence into a new immutable version."""
     try:
-        region = catalog.region_by_id(session, region_id)
+        region = catalog.region_by_id(sub.session, region_id)
     except NotFoundError as exc:
         raise ProblemError(404, str(exc)) from exc
     try:
         version, report = evidence.version_from_estimations(
-            session, settings, region, actor_id=principal.user.id, reason=body.reason
+            sub.session, sub.settings, region, actor_id=sub.user_id, reason=body.reason
         )
     except service.EstimationInputError as exc:
         raise ProblemError(422, str(exc), title="Nothing to build a version from") from exc
@@ -299,5 +272,4 @@ def create_version_from_estimations(
         dataset=version_document(version),
         evidence=EvidenceOut.model_validate(report.to_dict()),
     )
-    location = request.url_for("get_version", region_id=version.region_id, number=version.number)
-    return idem.respond(201, made, str(location.path))
+    return sub.respond(201, made, "get_version", region_id=version.region_id, number=version.number)

@@ -8,7 +8,7 @@ from enum import StrEnum
 from sqlalchemy import Boolean, CheckConstraint, ForeignKey, Index, String, Text, UniqueConstraint
 from sqlalchemy.orm import Mapped, mapped_column
 
-from roadload_service.db import Base, one_of, utcnow
+from roadload_service.db import Base, IdPrimaryKey, one_of, utcnow
 
 
 class JobKind(StrEnum):
@@ -34,7 +34,7 @@ class JobStatus(StrEnum):
     CANCELLED = "cancelled"
 
 
-class Job(Base):
+class Job(IdPrimaryKey, Base):
     """One unit of background work; the API and dashboard read status from here only.
 
     ``sent_at`` NULL with status queued means committed but never handed to the broker: the
@@ -51,7 +51,6 @@ class Job(Base):
         Index(None, "kind"),
     )
 
-    id: Mapped[int] = mapped_column(primary_key=True)
     kind: Mapped[str] = mapped_column(String(16))
     status: Mapped[str] = mapped_column(String(16), default=JobStatus.QUEUED.value)
     # Nullable: system jobs (aggregations enqueued by the reaper) have no owner of their own.

@@ -9,10 +9,10 @@ from sqlalchemy import BigInteger, CheckConstraint, ForeignKey, Index, String, T
 from sqlalchemy.orm import Mapped, mapped_column
 
 from roadload import ROAD_TYPES
-from roadload_service.db import Base, one_of, utcnow
+from roadload_service.db import Base, IdPrimaryKey, one_of, utcnow
 
 
-class Measurement(Base):
+class Measurement(IdPrimaryKey, Base):
     """One uploaded file: where it is stored, its hash and what it was recorded on."""
 
     __tablename__ = "measurements"
@@ -26,7 +26,6 @@ class Measurement(Base):
         Index(None, "sha256"),
     )
 
-    id: Mapped[int] = mapped_column(primary_key=True)
     owner_id: Mapped[int] = mapped_column(ForeignKey("users.id", ondelete="RESTRICT"))
     original_filename: Mapped[str] = mapped_column(String(255))
     # Relative to the data directory, so the directory can move.

@@ -6,7 +6,7 @@ import logging
 from pathlib import Path
 from typing import Any
 
-from sqlalchemy import func, select
+from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from roadload_service.audit.service import record
@@ -14,6 +14,7 @@ from roadload_service.datasets.models import Region
 from roadload_service.measurements import storage
 from roadload_service.measurements.models import Measurement
 from roadload_service.measurements.schemas import MeasurementMetadata
+from roadload_service.queries import get_or_raise, page_of, where_given
 
 logger = logging.getLogger(__name__)
 
@@ -33,6 +34,15 @@ def resolve_region(session: Session, region: str | int | None) -> int | None:
     if found is None:
         raise NotFoundError(f"metadata.region: no region {region!r}")
     return found.id
+
+
+def _upload_facts(upload: storage.StoredUpload) -> dict[str, Any]:
+    """Return what the audit keeps of an upload: its name, its content's hash and its size."""
+    return {
+        "filename": upload.original_filename,
+        "sha256": upload.sha256,
+        "size_bytes": upload.size_bytes,
+    }
 
 
 def store_measurement(
@@ -72,16 +82,7 @@ def store_measurement(
     try:
         session.add(measurement)
         session.flush()
-        record(
-            session,
-            owner_id,
-            "measurement.create",
-            "measurement",
-            measurement.id,
-            filename=upload.original_filename,
-            sha256=upload.sha256,
-            size_bytes=upload.size_bytes,
-        )
+        record(session, owner_id, "measurement.create", measurement.id, **_upload_facts(upload))
         session.commit()
     except BaseException:
         session.rollback()
@@ -94,24 +95,14 @@ def list_measurements(
     session: Session, *, owner_id: int | None, limit: int, offset: int
 ) -> tuple[list[Measurement], int]:
     """Return a page of measurements (all or one owner's), newest first, and their number."""
-    query = select(Measurement)
-    if owner_id is not None:
-        query = query.where(Measurement.owner_id == owner_id)
-    total = session.scalar(select(func.count()).select_from(query.subquery())) or 0
-    rows = session.scalars(
-        query.order_by(Measurement.created_at.desc(), Measurement.id.desc())
-        .limit(limit)
-        .offset(offset)
-    )
-    return list(rows), total
+    query = where_given(select(Measurement), (Measurement.owner_id, owner_id))
+    newest_first = (Measurement.created_at.desc(), Measurement.id.desc())
+    return page_of(session, query, limit, offset, *newest_first)
 
 
 def get_measurement(session: Session, measurement_id: int) -> Measurement:
     """Return measurement ``measurement_id``; raise `NotFoundError` if missing."""
-    measurement = session.get(Measurement, measurement_id)
-    if measurement is None:
-        raise NotFoundError(f"no measurement {measurement_id}")
-    return measurement
+    return get_or_raise(session, Measurement, measurement_id, NotFoundError, "measurement")
 
 
 def update_measurement(
@@ -124,7 +115,6 @@ def update_measurement(
         session,
         actor_id,
         "measurement.update",
-        "measurement",
         measurement.id,
         fields=sorted(changes),
     )
@@ -145,7 +135,6 @@ def delete_measurement(
         session,
         actor_id,
         "measurement.delete",
-        "measurement",
         measurement.id,
         filename=measurement.original_filename,
     )

@@ -11,9 +11,10 @@ from starlette.requests import ClientDisconnect
 
 from roadload import MeasurementError
 from roadload_service.api.bodies import declared_length
-from roadload_service.api.deps import PageDep, SessionDep, SettingsDep, paginated
+from roadload_service.api.deps import SessionDep, SettingsDep
 from roadload_service.api.errors import ProblemError, validation_errors
 from roadload_service.api.idempotency import fingerprint_of
+from roadload_service.auth.contexts import ReaderListing
 from roadload_service.auth.deps import DeferredIdempotencyDep, Reader, Writer, owned_or_admin
 from roadload_service.measurements import parsing, sandbox, service, storage
 from roadload_service.measurements.schemas import (
@@ -201,18 +202,14 @@ async def upload_measurement(
     return idem.respond(201, MeasurementOut.model_validate(measurement), location)
 
 
+OwnUploads = Annotated[int | None, Query(description="Only this owner's uploads.")]
+
+
 @router.get("", response_model=MeasurementList, summary="List measurements, newest first.")
-def list_measurements(
-    principal: Reader,
-    session: SessionDep,
-    page: PageDep,
-    owner_id: Annotated[int | None, Query(description="Only this owner's uploads.")] = None,
-) -> dict[str, Any]:
+def list_measurements(listing: ReaderListing, owner_id: OwnUploads = None) -> dict[str, Any]:
     """Return a page of measurements."""
-    rows, total = service.list_measurements(
-        session, owner_id=owner_id, limit=page.limit, offset=page.offset
-    )
-    return paginated([MeasurementOut.model_validate(m) for m in rows], total, page)
+    out = MeasurementOut.model_validate
+    return listing.answer(service.list_measurements, out, owner_id=owner_id)
 
 
 def _get(session: SessionDep, measurement_id: int) -> Any:

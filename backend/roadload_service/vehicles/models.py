@@ -9,10 +9,10 @@ from sqlalchemy import ForeignKey, Index, String, UniqueConstraint, text
 from sqlalchemy.orm import Mapped, mapped_column
 
 from roadload import Vehicle as CoreVehicle
-from roadload_service.db import Base, utcnow
+from roadload_service.db import Base, IdPrimaryKey, utcnow
 
 
-class Vehicle(Base):
+class Vehicle(IdPrimaryKey, Base):
     """A vehicle as in ``vehicle.json``; payload changes only the sprung mass.
 
     ``owner_id`` NULL marks a shared vehicle (the seeded default). Names are unique per owner,
@@ -32,7 +32,6 @@ class Vehicle(Base):
         ),
     )
 
-    id: Mapped[int] = mapped_column(primary_key=True)
     name: Mapped[str] = mapped_column(String(128))
     owner_id: Mapped[int | None] = mapped_column(ForeignKey("users.id", ondelete="CASCADE"))
     sprung_mass_0_kg: Mapped[float]

@@ -144,7 +144,7 @@ def create_vehicle(
     """
     vehicle = Vehicle.from_core(_core(params), name=name, owner_id=owner_id)
     _flush_named(session, vehicle)
-    record(session, owner_id, "vehicle.create", "vehicle", vehicle.id, name=name)
+    record(session, owner_id, "vehicle.create", vehicle.id, name=name)
     session.commit()
     return vehicle
 
@@ -182,13 +182,13 @@ def update_vehicle(
         except IntegrityError as exc:
             session.rollback()
             raise NameTakenError(f"a vehicle named {name!r} exists for this owner") from exc
-        record(session, actor_id, "vehicle.update", "vehicle", vehicle.id, changes=changed)
+        record(session, actor_id, "vehicle.update", vehicle.id, changes=changed)
     session.commit()
     return vehicle
 
 
 def delete_vehicle(session: Session, vehicle: Vehicle, *, actor_id: int) -> None:
     """Remove the vehicle (campaigns keep their own snapshot of it) and commit."""
-    record(session, actor_id, "vehicle.delete", "vehicle", vehicle.id, name=vehicle.name)
+    record(session, actor_id, "vehicle.delete", vehicle.id, name=vehicle.name)
     session.delete(vehicle)
     session.commit()
