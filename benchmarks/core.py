@@ -1,8 +1,17 @@
 """Speed and memory of the numerical core, each figure beside a peer measured in the same run.
 
-Run: ``python benchmarks/core.py`` (add ``--quick`` for a smaller campaign row). Prints one table:
-every row has an absolute figure on this machine and a ratio against its peer. The machines are
-noisy, so each timing is the best of several repeats; nothing here asserts a time.
+Run: ``python benchmarks/core.py`` (add ``--quick`` for a smaller campaign row, ``--profile-only``
+for the per-profile rows alone). Prints one table: every row has an absolute figure on this
+machine and a ratio against its peer. The machines are noisy, so each timing is the best (or, for
+the per-profile rows, the median) of several repeats; nothing here asserts a time.
+
+The per-profile rows time one simulated 20 km profile at the campaign defaults (Δx = 0.05 m, band
+0.01–10 1/m, 200 m sections, sprung + unsprung acceleration, β = 6), road generation included,
+exactly as ``simulate_customers`` runs it, beside the previous release (``--baseline REV``,
+default edd8a49) measured in the same run: the release's ``backend/roadload`` is extracted with
+``git archive`` into a temporary directory and timed by the same child script in a subprocess
+with that directory on ``PYTHONPATH``; the children of both versions alternate, so that the load
+of the machine falls on both alike.
 """
 
 from __future__ import annotations
@@ -10,8 +19,10 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import subprocess
 import sys
+import tarfile
 import tempfile
 import time
 from collections.abc import Callable
@@ -31,9 +42,69 @@ from roadload import (
 GOALS = {
     "pseudo_damage_vs_rainflow": 40.0,
     "simulation_vs_dlsim": 50.0,
-    "campaign_wall_s": 10.0,
+    "campaign_wall_s": 5.0,
     "campaign_rss_mb": 400.0,
+    "profile_ms": 7.0,
 }
+
+BASELINE_REV = "edd8a49"
+"""The previous release, measured beside this tree by the per-profile rows."""
+
+REPO = Path(__file__).resolve().parents[1]
+
+# Times the parts of one campaign profile with whatever roadload is first on sys.path; prints JSON
+# lists of milliseconds. Only APIs present in both releases are used (the normals part uses the
+# ziggurat of this tree when it exists, numpy's float32 normals, as the release drew them, if not).
+_PROFILE_CHILD = r"""
+import json, sys, time
+import numpy as np, scipy.fft
+from threadpoolctl import threadpool_limits
+import roadload
+from roadload import DEFAULT_VEHICLE, CampaignSettings, discretize, reference_region
+from roadload._campaign import _situation_road
+from roadload._fused import simulate_damage
+from roadload import _road
+
+repeats = int(sys.argv[1])
+threadpool_limits(limits=1)
+region = reference_region("A")
+s = CampaignSettings()
+model = discretize(DEFAULT_VEHICLE.quarter_car("50%"), s.spatial_step_m / (50 / 3.6), hold="foh")
+n_fft = _road.fft_length(round(s.profile_length_m / s.spatial_step_m))
+buf = np.empty(n_fft, dtype=np.float32)
+rng = np.random.default_rng(0)
+if hasattr(_road, "standard_normals"):
+    bounds = _road.section_bounds(n_fft, s.section_length_m, s.spatial_step_m)
+    scale = np.ones(bounds.size - 1, dtype=np.float32)
+    normals = lambda: _road._modulated_noise(rng, buf, bounds, scale)
+else:
+    normals = lambda: rng.standard_normal(dtype=np.float32, out=buf)
+spectrum = scipy.fft.rfft(buf, workers=1)
+parts = {
+    "normals": normals,
+    "rfft": lambda: scipy.fft.rfft(buf, workers=1),
+    "irfft": lambda: scipy.fft.irfft(spectrum, n_fft, workers=1),
+}
+out = {k: [] for k in ("profile", "road", "kernel", *parts)}
+customer = 0
+for r in range(repeats + 1):  # the first round warms caches and kernels
+    customer += 1
+    t0 = time.perf_counter()
+    _, _, profile = _situation_road(region, s, 7, customer, 4, dtype=np.float32)
+    t1 = time.perf_counter()
+    simulate_damage(model, profile.heights, s.basquin_beta, outputs=s.criteria)
+    t2 = time.perf_counter()
+    del profile
+    times = {"profile": t2 - t0, "road": t1 - t0, "kernel": t2 - t1}
+    for name, f in parts.items():
+        t = time.perf_counter()
+        f()
+        times[name] = time.perf_counter() - t
+    if r:
+        for k, v in times.items():
+            out[k].append(v * 1e3)
+print(json.dumps(out))
+"""
 
 
 def best_of(func: Callable[[], object], repeats: int) -> float:
@@ -109,6 +180,89 @@ def row_simulation(rows: list[tuple[str, str, str, str]]) -> None:
             f"{gen / white:.1f}x the draws",
         )
     )
+
+
+def extract_release(rev: str, into: Path) -> Path:
+    """Extract ``backend/roadload`` of ``rev`` (read-only ``git archive``); return its root."""
+    archive = subprocess.run(
+        ["git", "-C", str(REPO), "archive", rev, "backend/roadload"],
+        capture_output=True,
+        check=True,
+    ).stdout
+    tar_path = into / "release.tar"
+    tar_path.write_bytes(archive)
+    with tarfile.open(tar_path) as tar:
+        tar.extractall(into, filter="data")
+    return into / "backend"
+
+
+def profile_parts(backend: Path, repeats: int) -> dict[str, list[float]]:
+    """Run the per-profile child with ``backend`` first on PYTHONPATH; return ms per part."""
+    env = dict(os.environ, PYTHONPATH=str(backend))
+    out = subprocess.run(
+        [sys.executable, "-c", _PROFILE_CHILD, str(repeats)],
+        capture_output=True,
+        text=True,
+        check=True,
+        env=env,
+        cwd=str(backend),
+    )
+    parts: dict[str, list[float]] = json.loads(out.stdout.strip().splitlines()[-1])
+    return parts
+
+
+def row_profile(rows: list[tuple[str, str, str, str]], baseline: str, rounds: int = 3) -> None:
+    """Per-profile time of this tree and of the release ``baseline``, alternating children."""
+    # A fixed directory per revision, rebuilt each run: numba's on-disk cache is keyed by the
+    # source path, so the release's kernels compile once, not in every run.
+    tmp = Path(tempfile.gettempdir()) / f"roadload-baseline-{baseline}"
+    shutil.rmtree(tmp / "backend", ignore_errors=True)
+    tmp.mkdir(exist_ok=True)
+    prev = extract_release(baseline, tmp)
+    here = REPO / "backend"
+    ours: dict[str, list[float]] = {}
+    theirs: dict[str, list[float]] = {}
+    for _ in range(rounds):
+        for backend, acc in ((here, ours), (prev, theirs)):
+            for k, v in profile_parts(backend, 15).items():
+                acc.setdefault(k, []).extend(v)
+
+    def med(d: dict[str, list[float]], k: str) -> float:
+        return float(np.median(d[k]))
+
+    n = len(ours["profile"])
+    rows.append(
+        (
+            f"one 20 km profile, defaults (median of {n})",
+            f"{med(ours, 'profile'):.2f} ms",
+            f"{baseline} {med(theirs, 'profile'):.2f} ms",
+            f"{med(theirs, 'profile') / med(ours, 'profile'):.2f}x faster "
+            f"(goal <= {GOALS['profile_ms']:.0f} ms)",
+        )
+    )
+    rows.append(
+        (
+            "  min over repeats",
+            f"{min(ours['profile']):.2f} ms",
+            f"{baseline} {min(theirs['profile']):.2f} ms",
+            f"{min(theirs['profile']) / min(ours['profile']):.2f}x",
+        )
+    )
+    for label, key in (
+        ("  road generation (streams, S0, θ, ratios, noise, FFTs)", "road"),
+        ("  fused quarter car + rainflow", "kernel"),
+        ("  parts: white noise (409 600 normals, scaled)", "normals"),
+        ("  parts: rfft float32", "rfft"),
+        ("  parts: irfft float32", "irfft"),
+    ):
+        rows.append(
+            (
+                label,
+                f"{med(ours, key):.2f} ms",
+                f"{baseline} {med(theirs, key):.2f} ms",
+                f"{med(theirs, key) / med(ours, key):.2f}x",
+            )
+        )
 
 
 def naive_profile_seconds() -> float:
@@ -200,7 +354,7 @@ def row_campaign(rows: list[tuple[str, str, str, str]], quick: bool) -> dict[str
             label + ", 2 workers",
             f"{wall2:.2f} s",
             f"1 worker {wall1:.2f} s",
-            f"{wall1 / wall2:.2f}x (goal <= 10 s)",
+            f"{wall1 / wall2:.2f}x (goal <= {GOALS['campaign_wall_s']:.0f} s)",
         )
     )
     rows.append(
@@ -225,12 +379,23 @@ def row_campaign(rows: list[tuple[str, str, str, str]], quick: bool) -> dict[str
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--quick", action="store_true", help="10 simulated customers, not 50")
+    parser.add_argument(
+        "--baseline",
+        default=BASELINE_REV,
+        metavar="REV",
+        help=f"previous release timed beside this tree (default {BASELINE_REV})",
+    )
+    parser.add_argument(
+        "--profile-only", action="store_true", help="only the per-profile rows (fast)"
+    )
     args = parser.parse_args()
     os.environ.setdefault("NUMBA_CACHE_DIR", str(Path(tempfile.gettempdir()) / "roadload-numba"))
     rows: list[tuple[str, str, str, str]] = []
-    row_pseudo_damage(rows)
-    row_simulation(rows)
-    row_campaign(rows, args.quick)
+    row_profile(rows, args.baseline)
+    if not args.profile_only:
+        row_pseudo_damage(rows)
+        row_simulation(rows)
+        row_campaign(rows, args.quick)
     header = ("what", "roadload", "peer (same run)", "ratio")
     widths = [max(len(r[i]) for r in [*rows, header]) for i in range(4)]
     line = " | ".join(h.ljust(w) for h, w in zip(header, widths, strict=True))

@@ -1,17 +1,51 @@
 """Simulated campaign: N customers × 15 situations × L km of random road (METHOD.md §6).
 
-Every random draw of simulated customer ``s`` comes from ``SeedSequence(seed, spawn_key=(0, s, k))``
-(k = 0 for the speed vector, k = 1 + j for situation j), so a customer's numbers depend on the seed
-and on ``s`` alone: any split of the customers into chunks, on any number of processes, gives
-identical results. The population draws use their own key (see ``roadload._population``).
+Random streams
+--------------
+Every quantity of simulated customer ``s`` is drawn from its own child stream,
+``Generator(PCG64(SeedSequence(seed, spawn_key=key)))``, with
+
+=========================  =======================================  ================================
+quantity                   key                                      draws
+=========================  =======================================  ================================
+15 mean speeds             ``(0, s, 0)``                            1 + 15 normals (Gaussian copula)
+S0 of situation j, road k  ``(0, s, 1 + j, k, 0)``                  one uniform (inversion)
+θ of situation j, road k   ``(0, s, 1 + j, k, 1)``                  one uniform (inversion)
+section ratios r_j         ``(0, s, 1 + j, k, 2)``                  one gamma per section
+white noise                ``(0, s, 1 + j, k, 3)``                  ziggurat normals
+=========================  =======================================  ================================
+
+(`CUSTOMER_STREAM`, `SPEED_STREAM`, `FIRST_SITUATION_STREAM`, `STREAM_QUANTITIES`; k is the road
+of the situation, 0 while a customer drives one road per situation.) Consequences:
+
+- a customer's numbers depend on the seed and on ``s`` alone: any split of the customers into
+  chunks, on any number of processes, gives identical results;
+- changing how one quantity is drawn (a truncation bound, a distribution, the number of sections,
+  the noise generator) or adding roads k ≥ 1 leaves every other quantity's draws untouched,
+  because no quantity reads another one's stream and no draw consumes a random number of values:
+  the truncated normals of S0 (> 0) and θ (≥ ``theta_min``) take one uniform each, by inversion
+  of the CDF (`roadload._truncated`), and the speeds one normal per component
+  (`roadload._speed.draw_speeds`) — no rejection loop anywhere. (The ratios' *values* depend on
+  θ, their gamma shape; their stream does not.)
+- `regenerate_road` rebuilds a profile from the same keys, so the drill-down shows the very road
+  the campaign simulated.
+
+The population draws use their own key (see ``roadload._population``). The previous release
+(edd8a49, schema-1 results) drew S0, θ, the ratios and the noise of situation j from one stream
+``(0, s, 1 + j)`` with rejection loops and numpy's normals, and the speeds by whole-vector redraw
+(`STREAMS_VERSION` 1); ``regenerate_road(..., streams=1)`` still rebuilds those roads bit for bit.
+The two designs' numbers differ within Monte-Carlo spread only.
 """
 
 from __future__ import annotations
 
 import itertools
-from collections.abc import Callable, Iterable, Sequence
+import math
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
+from types import MappingProxyType
+from typing import Final
 
 import numpy as np
 import numpy.typing as npt
@@ -19,16 +53,31 @@ import numpy.typing as npt
 from roadload._datasets import RegionDataset
 from roadload._fused import simulate_damage
 from roadload._quarter_car import Vehicle, discretize
-from roadload._road import RoadProfile, generate_profile
+from roadload._road import RoadProfile, generate_profile, standard_normals
 from roadload._settings import CampaignSettings
 from roadload._situations import N_SITUATIONS, SITUATIONS
-from roadload._speed import draw_speeds
+from roadload._speed import draw_speeds, draw_speeds_v1
+from roadload._truncated import open_uniform, truncated_normal_inverse
 
-CUSTOMER_STREAM = 0
+CUSTOMER_STREAM: Final = 0
 """First spawn-key word of every simulated customer's streams."""
 
-MAX_REDRAWS = 10_000
-"""Draws of S0 or θ before a truncation that (almost) never accepts is reported as an error."""
+SPEED_STREAM: Final = 0
+"""Third spawn-key word of a customer's speed vector: key ``(0, s, 0)``."""
+
+FIRST_SITUATION_STREAM: Final = 1
+"""Third spawn-key word of situation 0; situation j uses ``FIRST_SITUATION_STREAM + j``."""
+
+STREAM_QUANTITIES: Final[Mapping[str, int]] = MappingProxyType(
+    {"s0": 0, "theta": 1, "section_ratios": 2, "white_noise": 3}
+)
+"""Last spawn-key word of each quantity of a road: key ``(0, s, 1 + j, k, code)``."""
+
+STREAMS_VERSION: Final = 2
+"""Version of the stream design above; 1 is that of release edd8a49 (schema-1 results)."""
+
+MAX_REDRAWS_V1: Final = 10_000
+"""Draws of S0 or θ the version-1 rejection loop makes before reporting an error."""
 
 ProgressCallback = Callable[[int], None]
 """Called with the number of situations just finished (1 per simulated profile)."""
@@ -39,7 +88,7 @@ class CampaignCancelled(Exception):
 
 
 class TruncationError(ValueError):
-    """A truncated draw (S0 > 0, θ >= theta_min) rejects (almost) every value."""
+    """A truncated draw (S0 > 0, θ >= theta_min) has no admissible value (σ = 0, mean outside)."""
 
 
 @dataclass(frozen=True)
@@ -105,7 +154,30 @@ class SimulationBlock:
         )
 
 
-def customer_generator(seed: int, customer: int, stream: int) -> np.random.Generator:
+def road_stream_key(customer: int, situation: int, road: int, quantity: str) -> tuple[int, ...]:
+    """Return the spawn key of one quantity of one road (see the module docstring).
+
+    Parameters
+    ----------
+    customer : int
+        Simulated-customer index s (>= 0).
+    situation : int
+        Situation index j in 0..14.
+    road : int
+        Road k of the situation (>= 0; 0 while there is one road per situation).
+    quantity : str
+        A key of `STREAM_QUANTITIES`.
+    """
+    return (
+        CUSTOMER_STREAM,
+        customer,
+        FIRST_SITUATION_STREAM + situation,
+        road,
+        STREAM_QUANTITIES[quantity],
+    )
+
+
+def customer_generator(seed: int, customer: int, stream: int, *subkey: int) -> np.random.Generator:
     """Return the generator of one simulated customer's stream.
 
     Parameters
@@ -115,24 +187,43 @@ def customer_generator(seed: int, customer: int, stream: int) -> np.random.Gener
     customer : int
         Simulated-customer index s (>= 0).
     stream : int
-        0 for the speed vector, 1 + j for situation j.
+        `SPEED_STREAM` (0) for the speed vector, ``FIRST_SITUATION_STREAM + j`` for situation j.
+    *subkey : int
+        Further key words: ``(k, code)`` for quantity ``code`` of road k of the situation.
     """
-    ss = np.random.SeedSequence(seed, spawn_key=(CUSTOMER_STREAM, customer, stream))
+    key = (CUSTOMER_STREAM, customer, stream, *subkey)
+    ss = np.random.SeedSequence(seed, spawn_key=key)
+    return np.random.Generator(np.random.PCG64(ss))
+
+
+def _quantity_generator(
+    seed: int, customer: int, situation: int, road: int, quantity: str
+) -> np.random.Generator:
+    ss = np.random.SeedSequence(
+        seed, spawn_key=road_stream_key(customer, situation, road, quantity)
+    )
     return np.random.Generator(np.random.PCG64(ss))
 
 
 def _truncated_normal(
-    mean: float, std: float, accept: Callable[[float], bool], rng: np.random.Generator, what: str
+    mean: float, std: float, lower: float, strict: bool, rng: np.random.Generator, what: str
 ) -> float:
-    # Redraw (never clip): clipping would pile probability on the bound, and the tails matter —
-    # section damage grows like r³, so the smallest θ dominate the top of the population.
-    for _ in range(MAX_REDRAWS):
-        value = mean + std * float(rng.standard_normal())
-        if accept(value):
-            return value
-    raise TruncationError(
-        f"{what}: no acceptable draw from N({mean:g}, {std:g}²) in {MAX_REDRAWS} tries"
-    )
+    """Draw N(mean, std²) truncated below at ``lower`` (``> lower`` if strict) from one uniform.
+
+    Inversion, never clipping: clipping would pile probability on the bound, and the tails
+    matter — section damage grows like r³, so the smallest θ dominate the top of the population.
+    """
+    if not (math.isfinite(mean) and math.isfinite(std)) or std < 0.0:
+        raise TruncationError(f"{what}: N({mean:g}, {std:g}²) is not a distribution")
+    if std == 0.0:
+        if mean > lower or (mean == lower and not strict):
+            return mean
+        raise TruncationError(f"{what}: N({mean:g}, 0) has no value above {lower:g}")
+    u = open_uniform(rng)
+    x = float(truncated_normal_inverse(mean, std, lower, u, math.log1p(-u)))
+    if strict and x <= lower:  # only by rounding, when the bound is far in the lower tail
+        x = math.nextafter(lower, math.inf)
+    return x
 
 
 def _situation_road(
@@ -142,26 +233,70 @@ def _situation_road(
     customer: int,
     situation: int,
     *,
+    road: int = 0,
     dtype: npt.DTypeLike = np.float64,
 ) -> tuple[float, float, RoadProfile]:
     # dtype only changes the storage of the heights: float32 holds the very values of the
     # single-precision generator, which float64 (for callers who keep the profile) widens.
-    stats = dataset.road_types[SITUATIONS[situation].road_type]
-    rng = customer_generator(seed, customer, 1 + situation)
+    if road < 0:
+        raise ValueError(f"road index must be >= 0, got {road}")
+    road_type = SITUATIONS[situation].road_type
+    stats = dataset.road_types[road_type]
+
+    def stream(quantity: str) -> np.random.Generator:
+        return _quantity_generator(seed, customer, situation, road, quantity)
+
     s0 = _truncated_normal(
-        stats.s0_mean,
-        stats.s0_std,
-        lambda v: v > 0.0,
-        rng,
-        f"S0 of {SITUATIONS[situation].road_type}",
+        stats.s0_mean, stats.s0_std, 0.0, True, stream("s0"), f"S0 of {road_type}"
     )
-    theta_min = settings.theta_min
     theta = _truncated_normal(
         stats.theta_mean,
         stats.theta_std,
-        lambda v: v >= theta_min,
-        rng,
-        f"theta of {SITUATIONS[situation].road_type}",
+        settings.theta_min,
+        False,
+        stream("theta"),
+        f"theta of {road_type}",
+    )
+    profile = generate_profile(
+        s0,
+        theta,
+        settings.profile_length_m,
+        stream("section_ratios"),
+        spatial_step_m=settings.spatial_step_m,
+        band_per_m=settings.band_per_m,
+        section_length_m=settings.section_length_m,
+        dtype=dtype,
+        noise_rng=stream("white_noise"),
+    )
+    return s0, theta, profile
+
+
+def _rejection_normal_v1(
+    mean: float, std: float, accept: Callable[[float], bool], rng: np.random.Generator, what: str
+) -> float:
+    # Version 1 (release edd8a49): redraw until accepted, consuming a random number of normals.
+    for _ in range(MAX_REDRAWS_V1):
+        value = mean + std * float(rng.standard_normal())
+        if accept(value):
+            return value
+    raise TruncationError(
+        f"{what}: no acceptable draw from N({mean:g}, {std:g}²) in {MAX_REDRAWS_V1} tries"
+    )
+
+
+def _situation_road_v1(
+    dataset: RegionDataset, settings: CampaignSettings, seed: int, customer: int, situation: int
+) -> tuple[float, float, RoadProfile]:
+    """Rebuild a version-1 road: S0, θ, ratios and numpy normals from ``(0, s, 1 + j)``."""
+    road_type = SITUATIONS[situation].road_type
+    stats = dataset.road_types[road_type]
+    rng = customer_generator(seed, customer, FIRST_SITUATION_STREAM + situation)
+    s0 = _rejection_normal_v1(
+        stats.s0_mean, stats.s0_std, lambda v: v > 0.0, rng, f"S0 of {road_type}"
+    )
+    theta_min = settings.theta_min
+    theta = _rejection_normal_v1(
+        stats.theta_mean, stats.theta_std, lambda v: v >= theta_min, rng, f"theta of {road_type}"
     )
     profile = generate_profile(
         s0,
@@ -171,29 +306,52 @@ def _situation_road(
         spatial_step_m=settings.spatial_step_m,
         band_per_m=settings.band_per_m,
         section_length_m=settings.section_length_m,
-        dtype=dtype,
+        normals="numpy",
     )
     return s0, theta, profile
 
 
 def customer_speeds(
-    dataset: RegionDataset, settings: CampaignSettings, seed: int, customer: int
+    dataset: RegionDataset,
+    settings: CampaignSettings,
+    seed: int,
+    customer: int,
+    *,
+    streams: int = STREAMS_VERSION,
 ) -> npt.NDArray[np.float64]:
-    """Return the 15 mean speeds of simulated customer ``customer``, km/h."""
+    """Return the 15 mean speeds of simulated customer ``customer``, km/h.
+
+    ``streams=1`` draws them as release edd8a49 did (whole-vector redraw), for schema-1 results.
+    """
     stats = dataset.situation_stats()
-    return draw_speeds(
+    if streams not in (1, 2):
+        raise ValueError(f"streams must be 1 or 2, got {streams}")
+    draw = draw_speeds if streams == 2 else draw_speeds_v1
+    return draw(
         [st.speed_mean_kmh for st in stats],
         [st.speed_std_kmh for st in stats],
         settings.speed_correlation,
         settings.speed_min_kmh,
-        customer_generator(seed, customer, 0),
+        customer_generator(seed, customer, SPEED_STREAM),
     )
 
 
 def regenerate_road(
-    dataset: RegionDataset, settings: CampaignSettings, seed: int, customer: int, situation: int
+    dataset: RegionDataset,
+    settings: CampaignSettings,
+    seed: int,
+    customer: int,
+    situation: int,
+    *,
+    road: int = 0,
+    streams: int = STREAMS_VERSION,
 ) -> tuple[float, float, float, RoadProfile]:
     """Regenerate the road one simulated customer drove in one situation.
+
+    ``road`` is the road k of the situation (0, the only one today). The profile is built from
+    the same streams and in the same precision as in `simulate_customers`, widened to float64.
+    ``streams=1`` rebuilds the road of a campaign run by release edd8a49 (schema-1 results: one
+    stream per situation, rejection loops, numpy normals); only road 0 exists there.
 
     Returns
     -------
@@ -210,8 +368,17 @@ def regenerate_road(
         raise ValueError(f"situation must be in 0..{N_SITUATIONS - 1}, got {situation}")
     if customer < 0:
         raise ValueError(f"customer index must be >= 0, got {customer}")
-    speed = float(customer_speeds(dataset, settings, seed, customer)[situation])
-    s0, theta, profile = _situation_road(dataset, settings, seed, customer, situation)
+    if streams not in (1, 2):
+        raise ValueError(f"streams must be 1 or 2, got {streams}")
+    if streams == 1 and road != 0:
+        raise ValueError("version-1 streams have one road per situation (road 0)")
+    speed = float(customer_speeds(dataset, settings, seed, customer, streams=streams)[situation])
+    if streams == 1:
+        s0, theta, profile = _situation_road_v1(dataset, settings, seed, customer, situation)
+    else:
+        s0, theta, profile = _situation_road(
+            dataset, settings, seed, customer, situation, road=road
+        )
     return s0, theta, speed, profile
 
 
@@ -312,6 +479,8 @@ def warm_up_kernels(vehicle: Vehicle, settings: CampaignSettings) -> None:
     loading it from the on-disk cache (about 0.3 s per process).
     """
     model = discretize(vehicle.quarter_car(SITUATIONS[0].payload), 1e-3, hold="foh")
+    # The white-noise kernel, for the float32 buffer the campaign's profiles use.
+    standard_normals(np.random.default_rng(0), 16, np.float32)
     # float32, as `simulate_customers` feeds it; simulate_damage compiles one variant per dtype.
     simulate_damage(
         model, np.zeros(16, dtype=np.float32), settings.basquin_beta, outputs=settings.criteria

@@ -25,6 +25,8 @@ import numpy as np
 import numpy.typing as npt
 import scipy.fft
 
+from roadload._jit import njit
+
 __all__ = [
     "ISO_CLASS_BOUNDS",
     "ISO_CLASS_GEOMETRIC_MEAN",
@@ -33,6 +35,7 @@ __all__ = [
     "generate_profile",
     "iso8608_class",
     "iso8608_psd",
+    "standard_normals",
 ]
 
 FloatArray = npt.NDArray[np.float64]
@@ -269,6 +272,199 @@ class _Scratch(threading.local):
 _SCRATCH = _Scratch()
 
 
+# ------------------------------------------------------------------------------------------------
+# White noise: a 256-layer ziggurat on the raw 64-bit outputs of the bit generator
+# ------------------------------------------------------------------------------------------------
+
+ZIGGURAT_R: Final[float] = 3.6541528853610088
+"""Start r of the ziggurat's tail (256 layers, the value numpy's ziggurat uses)."""
+
+
+def _ziggurat_tables() -> tuple[FloatArray, npt.NDArray[np.int64], FloatArray]:
+    """Return the layer tables ``(w, k, f)`` of the 256-layer ziggurat for N(0, 1).
+
+    With ``f(x) = exp(-x²/2)`` and ``v = r f(r) + ∫_r^∞ f`` (the common layer area), the layer
+    edges are ``x_1 = r``, ``x_{i+1} = sqrt(-2 log(v/x_i + f(x_i)))``, ``x_256 = 0``, and the
+    base layer's pseudo-width ``x_0 = v / f(r)``. Layer i draws ``x = m · x_i / 2^23`` from a 23-bit
+    integer m; it is inside the layer's core (accepted at once) when ``m < k_i = ⌊2^23 x_{i+1} /
+    x_i⌋``. ``f`` holds ``f(x_i)`` for i = 0..256 (the wedge test of layer i uses f(x_i) and
+    f(x_{i+1})).
+    """
+    r = ZIGGURAT_R
+    v = r * math.exp(-0.5 * r * r) + math.sqrt(0.5 * math.pi) * math.erfc(r / math.sqrt(2.0))
+    x = np.zeros(257)
+    x[0] = v / math.exp(-0.5 * r * r)
+    x[1] = r
+    for i in range(1, 255):
+        x[i + 1] = math.sqrt(-2.0 * math.log(v / x[i] + math.exp(-0.5 * x[i] * x[i])))
+    # x[256] = 0: the top layer is the cap of the bell
+    w = x[:256] / 2.0**23
+    k = np.floor(x[1:] / x[:256] * 2.0**23).astype(np.int64)
+    f = np.exp(-0.5 * x * x)
+    for a in (w, k, f):
+        a.flags.writeable = False
+    return w, k, f
+
+
+_ZIG_W, _ZIG_K, _ZIG_F = _ziggurat_tables()
+
+
+@njit
+def _word(raw: npt.NDArray[np.int64], p: int) -> int:  # pragma: no cover - compiled
+    """Return 32-bit word p of the raw outputs: the low half of ``raw[p // 2]`` for even p."""
+    return int((raw[p >> 1] >> (32 * (p & 1))) & 0xFFFFFFFF)
+
+
+@njit
+def _ziggurat_slow(
+    raw: npt.NDArray[np.int64],
+    word: int,
+    n_words: int,
+    b: int,
+    w: FloatArray,
+    k_core: npt.NDArray[np.int64],
+    f: FloatArray,
+) -> tuple[float, int]:  # pragma: no cover - compiled
+    """Finish a ziggurat draw whose first word ``b`` fell outside its layer's core.
+
+    Returns the signed normal and the next unread word, or ``(0.0, -1)`` when the words run out
+    (the caller then restarts this draw from its first word with more words).
+    """
+    while True:
+        i = b & 0xFF
+        sign = 1.0 - 2.0 * float((b >> 8) & 1)
+        m = b >> 9
+        x = float(m) * w[i]
+        if m < k_core[i]:
+            return sign * x, word
+        if i == 0:
+            # Tail beyond r (Marsaglia 1964): t = -log(u1)/r, accept when -2 log(u2) > t².
+            while True:
+                if word + 2 > n_words:
+                    return 0.0, -1
+                u1 = (float(_word(raw, word) >> 8) + 0.5) * 2.0**-24
+                u2 = (float(_word(raw, word + 1) >> 8) + 0.5) * 2.0**-24
+                word += 2
+                t = -math.log(u1) / 3.6541528853610088
+                if -2.0 * math.log(u2) > t * t:
+                    return sign * (3.6541528853610088 + t), word
+        if word + 2 > n_words:
+            return 0.0, -1
+        # Wedge: a uniform height between f(x_i) and f(x_{i+1}) under the bell accepts x.
+        u = float(_word(raw, word) >> 8) * 2.0**-24
+        if f[i] + u * (f[i + 1] - f[i]) < math.exp(-0.5 * x * x):
+            return sign * x, word + 1
+        b = _word(raw, word + 1)  # rejected: a whole new draw
+        word += 2
+
+
+@njit
+def _noise_kernel(
+    raw: npt.NDArray[np.int64],
+    word: int,
+    out: npt.NDArray[np.floating[Any]],
+    start: int,
+    bounds: npt.NDArray[np.int64],
+    scale: npt.NDArray[np.floating[Any]],
+    w: FloatArray,
+    k_core: npt.NDArray[np.int64],
+    f: FloatArray,
+) -> tuple[int, int]:  # pragma: no cover - compiled
+    """Fill ``out[start:]`` with ``scale[j] · z``, z standard normals, j the section of the sample.
+
+    Each normal is rounded to float32 before the scaling (so the double-precision generator sees
+    the very normals of the single-precision one). Returns ``(i, word)``: ``i == out.size`` when
+    done, otherwise the words ran out at sample i, whose draw starts again at ``word``.
+    The sign is applied arithmetically: a branch on a random bit mispredicts half the time and
+    costs more than the rest of the fast path.
+    """
+    n_words = 2 * raw.shape[0]
+    n = out.shape[0]
+    i = start
+    j = 0
+    while bounds[j + 1] <= i:
+        j += 1
+    while i < n:
+        sc = scale[j]
+        stop = min(bounds[j + 1], n)
+        while i < stop:
+            if word >= n_words:
+                return i, word
+            b = _word(raw, word)
+            layer = b & 0xFF
+            m = b >> 9
+            v = float(m) * w[layer] * (1.0 - 2.0 * float((b >> 8) & 1))
+            if m >= k_core[layer]:  # about 1.2 % of the draws
+                v, nxt = _ziggurat_slow(raw, word + 1, n_words, b, w, k_core, f)
+                if nxt < 0:
+                    return i, word
+                word = nxt
+            else:
+                word += 1
+            out[i] = sc * np.float32(v)
+            i += 1
+        j += 1
+    return i, word
+
+
+# 32-bit words per normal: 1 + 0.012 (restarts, wedge and tail words) on average; the margin makes
+# a refill rare, and a refill only appends the continuation of the same stream.
+_WORDS_PER_NORMAL = 1.04
+
+
+def _modulated_noise(
+    rng: np.random.Generator,
+    out: npt.NDArray[np.floating[Any]],
+    bounds: npt.NDArray[np.integer[Any]],
+    scale: npt.NDArray[np.floating[Any]],
+) -> None:
+    """Fill ``out`` with standard normals scaled by ``scale[j]`` over ``bounds[j]:bounds[j+1]``."""
+    b = np.ascontiguousarray(bounds, dtype=np.int64)
+    n = out.size
+    raw = rng.bit_generator.random_raw(int(n * _WORDS_PER_NORMAL / 2) + 16).view(np.int64)
+    i, word = _noise_kernel(raw, 0, out, 0, b, scale, _ZIG_W, _ZIG_K, _ZIG_F)
+    while i < n:
+        more = rng.bit_generator.random_raw(int((n - i) * _WORDS_PER_NORMAL / 2) + 64)
+        raw = np.concatenate([raw[word >> 1 :], more.view(np.int64)])
+        i, word = _noise_kernel(raw, word & 1, out, i, b, scale, _ZIG_W, _ZIG_K, _ZIG_F)
+
+
+def standard_normals(
+    rng: np.random.Generator, size: int, dtype: type[np.floating[Any]] = np.float32
+) -> npt.NDArray[np.floating[Any]]:
+    """Draw ``size`` standard normals with the profile generator's ziggurat.
+
+    Parameters
+    ----------
+    rng : numpy.random.Generator
+        Source of the raw 64-bit outputs (``rng.bit_generator.random_raw``).
+    size : int
+        Number of normals.
+    dtype : {numpy.float32, numpy.float64}
+        Storage; the values are float32 normals in both cases.
+
+    Returns
+    -------
+    numpy.ndarray, shape (size,)
+
+    Notes
+    -----
+    Each 64-bit output holds two 32-bit words, the low half first. A draw takes one word: 8 bits
+    pick one of 256 layers, 1 bit the sign, 23 bits the abscissa; about 1.2 % of the draws fall
+    outside the layer's core and take more words (wedge test, Marsaglia's tail beyond
+    `ZIGGURAT_R`, or a new draw). The words are read in order, so the normals depend on the
+    generator's stream alone. Measured on the reference machine: 1.8 ms for 409 600 normals
+    against 3.9 ms for ``rng.standard_normal(dtype=np.float32)``. The generator is advanced by
+    more outputs than the normals use, so give the noise its own stream.
+    """
+    if size < 0:
+        raise ValueError(f"size must be >= 0, got {size}")
+    out = np.empty(size, dtype=dtype)
+    if size:
+        _modulated_noise(rng, out, np.array([0, size]), np.ones(1, dtype=dtype))
+    return out
+
+
 _FFT_FACTORS = (1, 3, 5, 9, 15, 25)
 
 
@@ -331,6 +527,8 @@ def generate_profile(
     waviness: float = 2.0,
     precision: Literal["single", "double"] = "single",
     dtype: npt.DTypeLike = np.float64,
+    noise_rng: np.random.Generator | None = None,
+    normals: Literal["ziggurat", "numpy"] = "ziggurat",
 ) -> RoadProfile:
     """Generate one piecewise-stationary road profile.
 
@@ -343,7 +541,8 @@ def generate_profile(
     length_m : float
         Profile length, m; the profile has ``n = round(length_m / spatial_step_m)`` samples.
     rng : numpy.random.Generator
-        Source of all random draws (see Notes for their order).
+        Source of the section ratios, and of the white noise too unless ``noise_rng`` is given
+        (see Notes for the order).
     spatial_step_m : float
         Sampling step Δx, m.
     band_per_m : tuple of float
@@ -365,6 +564,13 @@ def generate_profile(
         the very values the float64 default holds, without that 3.2 MB write; a consumer that
         reads float32 (``roadload._fused.simulate_damage``) saves the pass. With
         ``precision="double"`` float32 rounds the heights.
+    noise_rng : numpy.random.Generator, optional
+        Separate source of the white noise (the campaign gives the ratios and the noise child
+        streams of their own, so that either can change without moving the other).
+    normals : {"ziggurat", "numpy"}
+        Normal generator of the white noise: `standard_normals` (default), or
+        ``rng.standard_normal(M, dtype)`` in the FFT's dtype, the generator of release edd8a49
+        and of schema-1 campaigns, kept so that their roads can still be rebuilt exactly.
 
     Returns
     -------
@@ -385,8 +591,9 @@ def generate_profile(
     1. ``r = rng.gamma(θ, 1/θ, J)`` for the ``J`` sections that cover the ``M`` samples (skipped
        when stationary). The ratios are *not* renormalised, so ``E[r_j] = 1`` holds over the
        ensemble, not within each profile.
-    2. ``w = rng.standard_normal(M, dtype)`` (float32 draws for ``precision="single"``, float64
-       for ``"double"``); ``w_i ← sqrt(S0 · r_j) · w_i`` for sample i in section j.
+    2. ``w = standard_normals(noise_rng or rng, M)``: float32 normals of the ziggurat of
+       `standard_normals` (the same values for both precisions), each multiplied by
+       ``sqrt(S0 · r_j)`` (sample i in section j) in the precision of the FFT as it is drawn.
     3. ``h = IRFFT(|H(n_k)| · RFFT(w))`` with ``|H(n_k)| = sqrt(Gd(n_k; S0=1) / (2Δx))`` for
        ``n_k = k / (MΔx)`` inside the band and 0 outside; the first ``n`` samples are kept.
 
@@ -432,25 +639,20 @@ def generate_profile(
     else:
         ratios = rng.gamma(theta, 1.0 / theta, n_sections_fft)
     single = precision == "single"
-    # Single precision draws float32 normals straight into the FFT buffer: the FFT is float32
-    # anyway, and the float32 ziggurat plus no cast pass save ~0.8 ms of a 20 km profile.
+    # The noise is drawn, scaled section by section and written in the FFT's precision in one
+    # pass into a reused buffer (no page faults, no separate scaling pass).
     work = _SCRATCH.buffer(n_fft, np.float32 if single else np.float64)
-    rng.standard_normal(dtype=work.dtype.type, out=work)  # = rng.standard_normal(M, dtype)
+    scale = np.sqrt(s0 * ratios).astype(work.dtype)
+    source = rng if noise_rng is None else noise_rng
+    if normals == "ziggurat":
+        _modulated_noise(source, work, bounds, scale)
+    elif normals == "numpy":
+        source.standard_normal(dtype=work.dtype.type, out=work)
+        np.multiply(work, np.repeat(scale, np.diff(bounds)), out=work)
+    else:
+        raise ValueError(f"normals must be 'ziggurat' or 'numpy', got {normals!r}")
 
     amplitude = _unit_amplitude(n_fft, spatial_step_m, (lo, hi), float(waviness), single)
-    scale = np.sqrt(s0 * ratios).astype(work.dtype)
-    # Scale the noise section by section, in place.
-    per_section = int(bounds[1] - bounds[0])
-    regular = bool(np.all(np.diff(bounds[:-1]) == per_section)) if n_sections_fft > 1 else True
-    full = (n_fft // per_section) if regular else 0
-    if full:
-        m = full * per_section
-        w2 = work[:m].reshape(full, per_section)
-        np.multiply(w2, scale[:full, None], out=w2)
-        if m < n_fft:
-            np.multiply(work[m:], scale[full], out=work[m:])
-    else:
-        np.multiply(work, np.repeat(scale, np.diff(bounds)), out=work)
 
     spectrum = scipy.fft.rfft(work, workers=1, overwrite_x=True)
     spectrum *= amplitude

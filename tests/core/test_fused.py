@@ -304,3 +304,31 @@ def test_campaign_numbers_equal_the_separate_path() -> None:
             y = simulate_discrete(model, profile.heights, outputs=s.criteria)
             for k, criterion in enumerate(s.criteria):
                 assert block.damage[criterion][c, j] == pseudo_damage(y[:, k], s.basquin_beta)
+
+
+@pytest.mark.parametrize("theta", [0.3, 1.3])
+def test_single_precision_road_gives_the_double_precision_damage(theta: float) -> None:
+    """Damage of the float32 generator (the campaign's) vs a float64 FFT path of the same draws.
+
+    Both paths draw the same ratios and the same float32 normals; only the FFT filter's precision
+    differs. Its error is at most ~2e-6 of the profile's standard deviation (measured: 1.1–2.1e-6
+    over 9 seeds and θ = 0.3–1.3), passed linearly to the accelerations. A pseudo-damage Σ Δ^β
+    with β = 6 moves by at most β times the relative error of its largest ranges, ≈ 6 · 2e-6 /
+    (ranges of several σ) < 1e-5, the tolerance; measured ≤ 2.2e-7.
+    """
+    outputs = ("sprung_acceleration", "unsprung_acceleration")
+    model = discretize(DEFAULT_VEHICLE.quarter_car("50%"), DX / (50 / 3.6), hold="foh")
+    args = (1.1e-4, theta, 20_000.0)
+    single = generate_profile(
+        *args,
+        np.random.default_rng(1),
+        noise_rng=np.random.default_rng(2),
+        dtype=np.float32,
+    )
+    double = generate_profile(
+        *args, np.random.default_rng(1), noise_rng=np.random.default_rng(2), precision="double"
+    )
+    np.testing.assert_array_equal(single.section_ratios, double.section_ratios)
+    d32 = simulate_damage(model, single.heights, 6.0, outputs=outputs)
+    d64 = simulate_damage(model, double.heights, 6.0, outputs=outputs)
+    np.testing.assert_allclose(d32, d64, rtol=1e-5)

@@ -7,17 +7,21 @@ import math
 
 import numpy as np
 import pytest
+from scipy import special, stats
 
+import roadload._road as road_module
 from roadload._identification import welch_psd
 from roadload._road import (
     ISO_CLASS_BOUNDS,
     ISO_CLASS_GEOMETRIC_MEAN,
     N0_PER_M,
+    ZIGGURAT_R,
     RoadProfile,
     fft_length,
     generate_profile,
     iso8608_class,
     iso8608_psd,
+    standard_normals,
 )
 
 DX = 0.05
@@ -131,7 +135,7 @@ def _reference_profile(
     seed: int,
     stationary: bool,
     band: tuple[float, float],
-    dtype: type = np.float64,
+    noise_seed: int | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Straightforward float64 implementation of the documented recipe (numpy.fft, no caching)."""
     rng = np.random.default_rng(seed)
@@ -139,7 +143,8 @@ def _reference_profile(
     per_section = 4000  # 200 m / 0.05 m
     n_sections = -(-m // per_section)
     ratios = np.ones(n_sections) if stationary else rng.gamma(theta, 1.0 / theta, n_sections)
-    noise = rng.standard_normal(m, dtype=dtype).astype(np.float64)
+    noise_rng = rng if noise_seed is None else np.random.default_rng(noise_seed)
+    noise = standard_normals(noise_rng, m).astype(np.float64)
     section = np.arange(m) // per_section
     modulated = noise * np.sqrt(s0 * ratios[section])
     freq = np.fft.rfftfreq(m, DX)
@@ -152,27 +157,62 @@ def _reference_profile(
 
 @pytest.mark.parametrize("stationary", [False, True])
 def test_generation_follows_the_documented_recipe_and_draw_order(stationary: bool) -> None:
-    """Gamma ratios first (unless stationary), then standard normals, then the FFT filter.
+    """Gamma ratios first (unless stationary), then the ziggurat normals, then the FFT filter.
 
-    Single precision FFTs carry a relative rounding error ~ eps32 · log2(M) ≈ 6e-8 · 19 in each
-    pass; 1e-5 of the profile's standard deviation bounds the worst sample with margin. Double
-    precision must agree to rounding (1e-10).
+    Both precisions draw the same float32 normals. Single precision FFTs carry a relative
+    rounding error ~ eps32 · log2(M) ≈ 6e-8 · 19 in each pass; 1e-5 of the profile's standard
+    deviation bounds the worst sample with margin. Double precision must agree to rounding
+    (1e-10). With ``noise_rng`` the ratios come from ``rng`` and the noise from ``noise_rng``.
     """
     n = 30_000
     band = (0.01, 10.0)
-    for precision, tol, dtype in (("single", 1e-5, np.float32), ("double", 1e-10, np.float64)):
-        ref, ratios = _reference_profile(1e-4, 0.7, n, 11, stationary, band, dtype)
-        p = generate_profile(
-            1e-4,
-            0.7,
-            n * DX,
-            np.random.default_rng(11),
-            stationary=stationary,
-            precision=precision,  # type: ignore[arg-type]
-        )
-        scale = ref.std()
-        assert np.max(np.abs(p.heights - ref)) / scale < tol
-        np.testing.assert_array_equal(p.section_ratios, ratios[: p.n_sections])
+    for precision, tol in (("single", 1e-5), ("double", 1e-10)):
+        for noise_seed in (None, 12):
+            ref, ratios = _reference_profile(1e-4, 0.7, n, 11, stationary, band, noise_seed)
+            p = generate_profile(
+                1e-4,
+                0.7,
+                n * DX,
+                np.random.default_rng(11),
+                stationary=stationary,
+                precision=precision,  # type: ignore[arg-type]
+                noise_rng=None if noise_seed is None else np.random.default_rng(noise_seed),
+            )
+            scale = ref.std()
+            assert np.max(np.abs(p.heights - ref)) / scale < tol
+            np.testing.assert_array_equal(p.section_ratios, ratios[: p.n_sections])
+
+
+def test_ziggurat_normals_follow_the_standard_normal() -> None:
+    """Moments, KS distance and the frequencies of the wedge and tail regions of 4 000 000 draws.
+
+    Standard errors for N = 4e6: mean 1/sqrt(N) = 5e-4, variance sqrt(2/N) = 7e-4, excess
+    kurtosis sqrt(24/N) = 2.4e-3; tolerances are 5 SE. The KS statistic's 1e-3 quantile is
+    1.95/sqrt(N) ≈ 1e-3. Beyond r = 3.654 (the ziggurat's tail code) the expected count is
+    N · 2Q(r) ≈ 1032 (Poisson SE 32); beyond 4.5, 27 (SE 5.2): tolerances 5 SE.
+    """
+    n = 4_000_000
+    x = standard_normals(np.random.default_rng(20261216), n).astype(np.float64)
+    assert abs(x.mean()) < 5 * 5e-4
+    assert abs(x.var() - 1.0) < 5 * 7e-4
+    assert abs(stats.kurtosis(x)) < 5 * 2.4e-3
+    assert stats.kstest(x, "norm").statistic < 1.95 / math.sqrt(n)
+    for bound, se in ((ZIGGURAT_R, 32.0), (4.5, 5.2)):
+        expected = n * 2.0 * special.ndtr(-bound)
+        assert abs(np.count_nonzero(np.abs(x) > bound) - expected) < 5 * se
+    # both signs in each tail
+    assert x.max() > ZIGGURAT_R and x.min() < -ZIGGURAT_R
+
+
+def test_ziggurat_normals_depend_on_the_stream_alone(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A prefix is the same for any size, and refills (forced here) continue the same stream."""
+    full = standard_normals(np.random.default_rng(3), 50_000)
+    np.testing.assert_array_equal(standard_normals(np.random.default_rng(3), 1000), full[:1000])
+    # With no margin the first batch (n/2 + 16 outputs) runs out and the refill path is taken
+    # many times; the values must not change.
+    monkeypatch.setattr(road_module, "_WORDS_PER_NORMAL", 0.0)
+    np.testing.assert_array_equal(standard_normals(np.random.default_rng(3), 50_000), full)
+    assert standard_normals(np.random.default_rng(3), 0).size == 0
 
 
 # ------------------------------------------------------------------------------------------
