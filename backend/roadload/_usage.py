@@ -50,6 +50,9 @@ def draw_usage(
             raise ValueError("mean usage must be finite, >= 0 and not all zero")
         p = mean / mean.sum()
         used = p > 0
+        if used.all():  # the same draws, without an (M, k) copy
+            drawn: npt.NDArray[np.float64] = rng.dirichlet(concentration * p, size=n_customers)
+            return drawn
         shares = np.zeros((n_customers, mean.size))
         shares[:, used] = rng.dirichlet(concentration * p[used], size=n_customers)
         return shares

@@ -78,6 +78,39 @@ def _progress(
     return bar.update, bar.close
 
 
+class _PopulationBar:
+    """The second bar of ``campaign run``: the population stage, once the simulations are done.
+
+    Its first report closes the profiles' bar (they are all done by then) and opens this one,
+    in steps of the population stage (`roadload.build_result`'s ``population_progress``), the
+    step just finished shown beside it.
+    """
+
+    def __init__(self, quiet: bool, close_simulations: Callable[[], None]) -> None:
+        self._quiet = quiet
+        self._close_simulations = close_simulations
+        self._bar: Any = None
+
+    def update(self, stage: str, done: int, total: int) -> None:
+        if self._bar is None:
+            from tqdm import tqdm
+
+            self._close_simulations()
+            self._bar = tqdm(
+                total=total,
+                unit="step",
+                desc="population",
+                disable=True if self._quiet else None,
+                file=sys.stderr,
+            )
+        self._bar.set_postfix_str(stage, refresh=False)
+        self._bar.update(done - self._bar.n)
+
+    def close(self) -> None:
+        if self._bar is not None:
+            self._bar.close()
+
+
 def _cmd_campaign_run(args: argparse.Namespace) -> int:
     from roadload import DEFAULT_VEHICLE, N_SITUATIONS, Vehicle, run_campaign
 
@@ -96,6 +129,7 @@ def _cmd_campaign_run(args: argparse.Namespace) -> int:
     update, close = _progress(
         settings.simulations_per_situation * N_SITUATIONS, args.quiet, "profile"
     )
+    population = _PopulationBar(args.quiet, close)
     try:
         result = run_campaign(
             dataset,
@@ -105,9 +139,11 @@ def _cmd_campaign_run(args: argparse.Namespace) -> int:
             vehicle_overrides=overrides or None,
             workers=workers,
             progress=update,
+            population_progress=population.update,
         )
     finally:
         close()
+        population.close()
     result.save(out)
     if not args.quiet:
         q = result.settings.design_quantile
