@@ -16,6 +16,9 @@ Damage
 Campaign and population
     `CampaignSettings` (`declared_settings`, `SettingInfo`), `RegionDataset`, `reference_region`,
     `run_campaign`, `simulate_customers`, `build_result`, `CampaignResult`, `compare`
+Result files
+    `SCHEMA_VERSION`, `READABLE_SCHEMA_VERSIONS`, `RANDOM_STREAMS`, `INLINE_CUSTOMERS_MAX`,
+    `CustomerArrays`, `sidecar_name`, `encode_document`
 Profile files
     `write_profile_csv`, `read_profile_csv`, `write_opencrg`, `read_opencrg`
 Workers and plots
@@ -62,13 +65,18 @@ from roadload._life import (
     mean_fatigue_life,
 )
 from roadload._population import (
+    EXACT_BOOTSTRAP_DRAWS,
     TABLE_QUANTILES,
     BootstrapPlan,
+    BootstrapWork,
     Interval,
+    OrderStatisticPlan,
     PopulationDraws,
     StreamedBootstrapPlan,
     bootstrap_plan,
     bootstrap_quantile,
+    bootstrap_work,
+    campaign_bootstrap_plan,
     customer_damage,
     draw_population,
     quantile_key,
@@ -101,7 +109,20 @@ from roadload._rainflow import (
     rainflow_matrix,
     turning_points,
 )
-from roadload._result import SCHEMA_VERSION, CampaignResult, ResultError, build_result, run_campaign
+from roadload._result import (
+    INLINE_CUSTOMERS_MAX,
+    RANDOM_STREAMS,
+    READABLE_SCHEMA_VERSIONS,
+    SCHEMA_VERSION,
+    SIDECAR_SUFFIX,
+    CampaignResult,
+    CustomerArrays,
+    ResultError,
+    build_result,
+    encode_document,
+    run_campaign,
+    sidecar_name,
+)
 from roadload._road import (
     ISO_CLASS_BOUNDS,
     ISO_CLASS_GEOMETRIC_MEAN,
@@ -135,6 +156,7 @@ __all__ = [
     "CRITERIA",
     "DEFAULT_CRITERIA",
     "DEFAULT_VEHICLE",
+    "EXACT_BOOTSTRAP_DRAWS",
     "N_SITUATIONS",
     "OUTPUTS",
     "PAYLOADS",
@@ -144,6 +166,7 @@ __all__ = [
     "SITUATIONS",
     "TABLE_QUANTILES",
     "BootstrapPlan",
+    "BootstrapWork",
     "CampaignCancelled",
     "CampaignResult",
     "CampaignSettings",
@@ -156,6 +179,7 @@ __all__ = [
     "Interval",
     "IriResult",
     "LifeTable",
+    "OrderStatisticPlan",
     "PopulationDraws",
     "ProfileStatistics",
     "QuarterCar",
@@ -177,7 +201,9 @@ __all__ = [
     "__version__",
     "bootstrap_plan",
     "bootstrap_quantile",
+    "bootstrap_work",
     "build_result",
+    "campaign_bootstrap_plan",
     "check_comparable",
     "compare",
     "customer_damage",
@@ -251,6 +277,16 @@ from roadload._measurement import (
 from roadload._measurement_extent import MeasurementExtent, measurement_extent
 
 __all__ += ["MeasurementExtent", "measurement_extent"]
+# result.json schema 2: readable versions, streams, the per-customer sidecar (README, result.json)
+__all__ += [
+    "INLINE_CUSTOMERS_MAX",
+    "RANDOM_STREAMS",
+    "READABLE_SCHEMA_VERSIONS",
+    "SIDECAR_SUFFIX",
+    "CustomerArrays",
+    "encode_document",
+    "sidecar_name",
+]
 __all__ += ["CalibrationError", "VehicleCalibration", "calibrate_vehicle"]
 __all__ += [
     "Channel",

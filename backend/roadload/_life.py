@@ -18,8 +18,8 @@ from roadload._population import (
     TABLE_QUANTILES,
     Interval,
     bootstrap_quantile,
+    campaign_bootstrap_plan,
     quantile_key,
-    streamed_bootstrap_plan,
 )
 from roadload._result import CampaignResult
 
@@ -60,8 +60,8 @@ class LifeTable:
     design_life_km : Interval
         M_fl(q*) with its bootstrap interval, km.
     paired : bool
-        Whether the interval is a paired bootstrap (same seed and sizes as the reference:
-        common random numbers).
+        Whether the interval is a paired bootstrap (same seed, random streams and sizes as the
+        reference: common random numbers).
     """
 
     name: str
@@ -193,7 +193,9 @@ def compare(
 
     def replicate_quantiles(r: CampaignResult) -> npt.NDArray[np.float64]:
         n, m = r.settings.simulations_per_situation, r.population.usage.shape[0]
-        plan = streamed_bootstrap_plan(r.seed, n, m, b)  # the same plan, block by block
+        # The campaign's own plan (same seed and sizes: the same plan, hence paired): customer
+        # by customer for small populations, the customers' stage as ranks for large ones.
+        plan = campaign_bootstrap_plan(r.seed, n, m, b, q)
         return bootstrap_quantile(
             r.simulations.damage[criterion],
             r.customer_simulation,
@@ -215,8 +217,12 @@ def compare(
         lo, hi = np.quantile(ratio_reps, [alpha / 2, 1 - alpha / 2])
         ratio = Interval(d_q / target, float(lo), float(hi), level)
         life = Interval(mileage / ratio.estimate, mileage / ratio.high, mileage / ratio.low, level)
+        # Common random numbers need the same streams too: a schema-1 result (streams 1) and
+        # a schema-2 one of the same seed drove different roads, so their resampling shares
+        # indices but no randomness.
         paired = (
             r.seed == ref.seed
+            and r.random_streams == ref.random_streams
             and r.settings.simulations_per_situation == ref.settings.simulations_per_situation
             and r.population.usage.shape == ref.population.usage.shape
         )

@@ -2,16 +2,21 @@
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import json
+import math
 import os
+import secrets
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import numpy as np
 import numpy.typing as npt
+import orjson
 
 from roadload._campaign import ProgressCallback, SimulationBlock, run_simulations
 from roadload._datasets import RegionDataset
@@ -20,21 +25,38 @@ from roadload._population import (
     Interval,
     PopulationDraws,
     bootstrap_quantile,
+    campaign_bootstrap_plan,
     convergence_curve,
+    convergence_sizes,
     customer_damage,
     damage_contributions,
     draw_population,
     percentile_interval,
     quantile_table,
     stream_generator,
-    streamed_bootstrap_plan,
 )
 from roadload._quarter_car import Vehicle
 from roadload._settings import CampaignSettings
 from roadload._situations import N_SITUATIONS, SITUATIONS
 from roadload._version import __version__
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+"""Schema of the result.json this release writes; `READABLE_SCHEMA_VERSIONS` are read."""
+
+READABLE_SCHEMA_VERSIONS = (1, 2)
+"""Schema 1 is the previous release's; every one of its keys keeps its meaning in schema 2."""
+
+RANDOM_STREAMS = 2
+"""Design of the random streams this release draws from (schema-1 results used streams 1)."""
+
+INLINE_CUSTOMERS_MAX = 100_000
+"""Above this many virtual customers the per-customer arrays go to a binary sidecar."""
+
+SIDECAR_SUFFIX = ".customers.bin"
+"""The sidecar of ``result.json`` is ``result.json.customers.bin``, in the same directory."""
+
+SIDECAR_ALIGNMENT = 64
+"""Byte alignment of every array in the sidecar (a cache line; any dtype's alignment divides it)."""
 
 CONVERGENCE_REPLICATES = 200
 """Bootstrap replicates per point of the convergence curve (a curve needs less than a table)."""
@@ -48,6 +70,267 @@ USAGE_MODEL_LABELS = {
 
 class ResultError(ValueError):
     """A result file is not a roadload campaign result, or is damaged."""
+
+
+# -- per-customer arrays and their sidecar -----------------------------------------------------
+# The four per-customer keys of result.json; above INLINE_CUSTOMERS_MAX they live in the sidecar.
+_SIDECAR_DTYPES = {
+    "customers": "<f8",
+    "customer_simulation": "<i8",
+    "customer_assignment": "<f8",
+    "customer_usage_percent": "<f8",
+}
+
+
+def sidecar_name(result_name: str) -> str:
+    """Return the sidecar's file name for a result file name.
+
+    ``result.json`` → ``result.json.customers.bin``; the sidecar sits in the same directory.
+    """
+    return result_name + SIDECAR_SUFFIX
+
+
+def _aligned(n: int) -> int:
+    return -(-n // SIDECAR_ALIGNMENT) * SIDECAR_ALIGNMENT
+
+
+@dataclass(frozen=True)
+class CustomerArrays:
+    """The per-customer arrays of a result, laid out as its binary sidecar.
+
+    The file is the arrays' raw little-endian, C-ordered bytes back to back, each starting at a
+    multiple of `SIDECAR_ALIGNMENT` bytes (zero padding between); result.json's
+    ``customer_arrays`` (`manifest`) names the file and gives each array's dtype, shape and
+    offset, with the file's size and SHA-256.
+
+    Attributes
+    ----------
+    file : str
+        Sidecar file name (a base name: it sits next to result.json).
+    arrays : tuple of (str, numpy.ndarray)
+        Manifest name and array, in file order; little-endian and C-contiguous.
+    """
+
+    file: str
+    arrays: tuple[tuple[str, npt.NDArray[Any]], ...]
+
+    @functools.cached_property
+    def offsets(self) -> tuple[int, ...]:
+        """Byte offset of every array in the file."""
+        out, end = [], 0
+        for _, a in self.arrays:
+            start = _aligned(end)
+            out.append(start)
+            end = start + a.nbytes
+        return tuple(out)
+
+    @property
+    def nbytes(self) -> int:
+        """Size of the sidecar file, bytes."""
+        if not self.arrays:
+            return 0
+        return self.offsets[-1] + self.arrays[-1][1].nbytes
+
+    def _chunks(self) -> list[memoryview | bytes]:
+        # Views of the arrays' own buffers and the padding: nothing M-long is copied.
+        out: list[memoryview | bytes] = []
+        pos = 0
+        for (_, a), start in zip(self.arrays, self.offsets, strict=True):
+            if start > pos:
+                out.append(bytes(start - pos))
+            out.append(a.reshape(-1).view(np.uint8).data)
+            pos = start + a.nbytes
+        return out
+
+    @functools.cached_property
+    def sha256(self) -> str:
+        """SHA-256 of the file's bytes, hex."""
+        digest = hashlib.sha256()
+        for chunk in self._chunks():
+            digest.update(chunk)
+        return digest.hexdigest()
+
+    def manifest(self) -> dict[str, Any]:
+        """Return result.json's ``customer_arrays`` entry describing this sidecar."""
+        return {
+            "file": self.file,
+            "bytes": self.nbytes,
+            "sha256": self.sha256,
+            "arrays": {
+                name: {"dtype": a.dtype.str, "shape": list(a.shape), "offset": offset}
+                for (name, a), offset in zip(self.arrays, self.offsets, strict=True)
+            },
+        }
+
+    def write(self, stream: IO[bytes]) -> None:
+        """Write the sidecar's bytes to a binary stream (the caller makes it durable)."""
+        for chunk in self._chunks():
+            stream.write(chunk)
+
+
+def _map_sidecar(
+    manifest: Any, base_dir: Path, criteria: tuple[str, ...], m: int, *, verify: bool
+) -> dict[str, npt.NDArray[Any]]:
+    """Map a sidecar read-only and return its arrays by manifest name (views, nothing read)."""
+    if not isinstance(manifest, Mapping):
+        raise ResultError("damaged result document: customer_arrays is not an object")
+    name = manifest["file"]
+    # A bare file name only: a document must not point the reader anywhere else on the disk.
+    if not isinstance(name, str) or name in ("", ".", "..") or "/" in name or "\\" in name:
+        raise ResultError(f"customer_arrays.file must be a file name, got {name!r}")
+    path = base_dir / name
+    expected = manifest["bytes"]
+    if not isinstance(expected, int) or isinstance(expected, bool) or expected <= 0:
+        raise ResultError(
+            f"customer_arrays.bytes must be a positive whole number, got {expected!r}"
+        )
+    try:
+        size = path.stat().st_size
+    except FileNotFoundError:
+        raise ResultError(
+            f"{path}: the customer-array sidecar named by result.json is missing"
+        ) from None
+    if size != expected:
+        raise ResultError(
+            f"{path}: sidecar of {size} bytes where result.json says {expected} "
+            "(an incomplete copy, or the sidecar of another result)"
+        )
+    mapped = np.memmap(path, dtype=np.uint8, mode="r", shape=(size,))
+    if verify:
+        digest = hashlib.sha256(mapped.data).hexdigest()
+        if digest != manifest["sha256"]:
+            raise ResultError(f"{path}: sidecar SHA-256 {digest} differs from result.json's")
+    specs = manifest["arrays"]
+    wanted = {f"customers/{c}": ("customers", (m,)) for c in criteria} | {
+        "customer_simulation": ("customer_simulation", (m,)),
+        "customer_assignment": ("customer_assignment", (m,)),
+        "customer_usage_percent": ("customer_usage_percent", (m, N_SITUATIONS)),
+    }
+    out: dict[str, npt.NDArray[Any]] = {}
+    for key, (kind, shape) in wanted.items():
+        spec = specs[key]
+        dtype, offset = spec["dtype"], spec["offset"]
+        if dtype != _SIDECAR_DTYPES[kind]:
+            raise ResultError(
+                f"sidecar array {key}: dtype {dtype!r}, expected {_SIDECAR_DTYPES[kind]!r}"
+            )
+        if tuple(spec["shape"]) != shape:
+            raise ResultError(
+                f"sidecar array {key}: shape {tuple(spec['shape'])}, expected {shape}"
+            )
+        nbytes = math.prod(shape) * np.dtype(dtype).itemsize
+        if not isinstance(offset, int) or offset < 0 or offset + nbytes > size:
+            raise ResultError(f"sidecar array {key}: offset {offset!r} outside the file")
+        # np.asarray: a plain read-only ndarray view of the mapping (no copy, no read yet).
+        out[key] = np.asarray(mapped[offset : offset + nbytes]).view(np.dtype(dtype)).reshape(shape)
+    return out
+
+
+class _StoredPopulation(PopulationDraws):
+    """A population mapped from a sidecar.
+
+    Its arrays stay on disk until used: usage is stored in percent, so the fractions are computed
+    on first use only, and the stored simulation index is returned for the campaign's own N.
+    """
+
+    usage_percent: npt.NDArray[np.float64]
+    n_simulated: int
+    stored_index: npt.NDArray[np.int64]
+
+    def __init__(
+        self,
+        assignment: npt.NDArray[np.float64],
+        usage_percent: npt.NDArray[np.float64],
+        n_simulated: int,
+        stored_index: npt.NDArray[np.int64],
+    ) -> None:
+        # PopulationDraws is frozen: set the attributes the way its own __init__ does.
+        object.__setattr__(self, "assignment", assignment)
+        object.__setattr__(self, "usage_percent", usage_percent)
+        object.__setattr__(self, "n_simulated", n_simulated)
+        object.__setattr__(self, "stored_index", stored_index)
+
+    @functools.cached_property
+    def usage(self) -> npt.NDArray[np.float64]:
+        """Usage shares as fractions, shape (M, 15) (computed from the percent on first use)."""
+        return self.usage_percent / 100.0
+
+    def simulation_index(self, n_simulated: int) -> npt.NDArray[np.int64]:
+        """Return s_c: the stored one for the campaign's N, derived for any other n."""
+        if n_simulated == self.n_simulated:
+            return self.stored_index
+        return super().simulation_index(n_simulated)
+
+
+def _check_finite(value: Any, where: str = "") -> None:
+    """Refuse NaN and infinities anywhere in a document, as ``json.dumps(allow_nan=False)`` does.
+
+    orjson would write them as null, silently; result.json has never held either.
+    """
+    if isinstance(value, np.ndarray):
+        if value.dtype.kind == "f" and not np.isfinite(value).all():
+            raise ValueError(f"Out of range float values are not JSON compliant: {where}")
+    elif isinstance(value, float):
+        if not math.isfinite(value):
+            raise ValueError(f"Out of range float values are not JSON compliant: {where} = {value}")
+    elif isinstance(value, Mapping):
+        for k, v in value.items():
+            _check_finite(v, f"{where}.{k}" if where else str(k))
+    elif isinstance(value, list | tuple):
+        for i, v in enumerate(value):
+            _check_finite(v, f"{where}[{i}]")
+
+
+def encode_document(doc: Mapping[str, Any]) -> bytes:
+    """Return a result document as compact UTF-8 JSON (numpy arrays written directly).
+
+    Floats are written in their shortest form that reads back to the same float64.
+
+    Raises
+    ------
+    ValueError
+        When the document holds NaN or an infinity.
+    """
+    _check_finite(doc)
+    try:
+        return orjson.dumps(doc, option=orjson.OPT_SERIALIZE_NUMPY)
+    except orjson.JSONEncodeError:
+        # orjson stops at 64-bit integers (a CLI seed may be larger): the standard library
+        # writes what it always wrote, only slower.
+        return json.dumps(doc, allow_nan=False, default=_json_default).encode("utf-8")
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, np.ndarray | np.generic):
+        return value.tolist()
+    raise TypeError(f"Object of type {type(value).__name__} is not JSON serializable")
+
+
+def _durable_write(target: Path, write: Callable[[IO[bytes]], None]) -> None:
+    """Write a file under a unique temporary name, fsync it, rename it into place."""
+    tmp = target.with_name(f"{target.name}.{secrets.token_hex(6)}.part")
+    # O_EXCL: the name is ours alone; mode 0o666 lets the umask decide, as open() would.
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0), 0o666)
+    try:
+        with os.fdopen(fd, "wb") as stream:
+            write(stream)
+            stream.flush()
+            os.fsync(stream.fileno())
+        os.replace(tmp, target)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def _fsync_directory(directory: Path) -> None:
+    """Make the renames in a directory durable (POSIX; Windows has no directory handles)."""
+    if os.name != "posix":
+        return
+    fd = os.open(directory, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 @dataclass(frozen=True)
@@ -84,6 +367,9 @@ class CampaignResult:
         Each situation's share of the population damage, per criterion.
     provenance : dict
         Package version, dataset source, timings.
+    random_streams : int
+        Design of the random streams the draws came from: `RANDOM_STREAMS` for a result of this
+        release, 1 for one read from a schema-1 file (its roads cannot be rebuilt by streams 2).
     """
 
     region: str
@@ -100,11 +386,22 @@ class CampaignResult:
     convergence: dict[str, list[dict[str, float]]]
     contributions: dict[str, npt.NDArray[np.float64]]
     provenance: dict[str, Any] = field(default_factory=dict)
+    random_streams: int = RANDOM_STREAMS
 
     @property
     def customer_simulation(self) -> npt.NDArray[np.int64]:
-        """s_c of every virtual customer, shape (M,)."""
+        """s_c of every virtual customer, shape (M,) (the stored one when read from a sidecar)."""
         return self.population.simulation_index(self.settings.simulations_per_situation)
+
+    @property
+    def customer_usage_percent(self) -> npt.NDArray[np.float64]:
+        """Usage of every virtual customer, percent, shape (M, 15) (as result.json stores it).
+
+        Read from a sidecar, this is the mapped array itself: slicing it reads only the slice.
+        """
+        if isinstance(self.population, _StoredPopulation):
+            return self.population.usage_percent
+        return 100.0 * self.population.usage
 
     @property
     def scale(self) -> float:
@@ -112,12 +409,17 @@ class CampaignResult:
         return self.settings.mileage_km / self.settings.profile_length_km
 
     # -- JSON -------------------------------------------------------------------------------
-    def to_dict(self) -> dict[str, Any]:
-        """Return the result.json document."""
+    def _document(self, *, lists: bool, sidecar: CustomerArrays | None) -> dict[str, Any]:
+        # One builder for both forms: JSON-ready lists (to_dict) or numpy arrays that
+        # encode_document writes directly, without an M-long list of Python floats.
+        def out(a: npt.NDArray[Any]) -> Any:
+            return a.tolist() if lists else np.ascontiguousarray(a)
+
         sim = self.simulations
-        return {
+        doc: dict[str, Any] = {
             "schema_version": SCHEMA_VERSION,
             "kind": "roadload.campaign_result",
+            "random_streams": self.random_streams,
             "region": self.region,
             "seed": self.seed,
             "settings": self.settings.to_dict(),
@@ -127,16 +429,21 @@ class CampaignResult:
             "dataset": self.dataset.to_dict(),
             "usage_model": USAGE_MODEL_LABELS[self.settings.usage_model or "dirichlet"],
             "situations": [{"road_type": s.road_type, "payload": s.payload} for s in SITUATIONS],
-            "simulations": {c: d.tolist() for c, d in sim.damage.items()},
+            "simulations": {c: out(d) for c, d in sim.damage.items()},
             "draws": {
-                "S0": sim.s0.tolist(),
-                "theta": sim.theta.tolist(),
-                "speed_kmh": sim.speed_kmh.tolist(),
+                "S0": out(sim.s0),
+                "theta": out(sim.theta),
+                "speed_kmh": out(sim.speed_kmh),
             },
-            "customers": {c: d.tolist() for c, d in self.customers.items()},
-            "customer_simulation": self.customer_simulation.tolist(),
-            "customer_assignment": self.population.assignment.tolist(),
-            "customer_usage_percent": (100.0 * self.population.usage).tolist(),
+        }
+        if sidecar is None:
+            doc["customers"] = {c: out(d) for c, d in self.customers.items()}
+            doc["customer_simulation"] = out(self.customer_simulation)
+            doc["customer_assignment"] = out(self.population.assignment)
+            doc["customer_usage_percent"] = out(self.customer_usage_percent)
+        else:
+            doc["customer_arrays"] = sidecar.manifest()
+        doc |= {
             "quantiles": self.quantiles,
             "design_quantile_interval": {
                 c: iv.to_dict() | {"quantile": self.settings.design_quantile}
@@ -148,31 +455,136 @@ class CampaignResult:
                 for c, share in self.contributions.items()
             },
         }
+        return doc
 
-    def save(self, path: str | os.PathLike[str]) -> None:
-        """Write result.json atomically (a crash never leaves half a file)."""
+    def to_dict(self) -> dict[str, Any]:
+        """Return the result.json document with every per-customer array inline, as lists.
+
+        This is the whole result at any M (readers accept it at any M); `save` and
+        `document_and_sidecar` move the per-customer arrays to a sidecar above
+        `INLINE_CUSTOMERS_MAX` customers.
+        """
+        return self._document(lists=True, sidecar=None)
+
+    def customer_arrays(self, result_name: str = "result.json") -> CustomerArrays:
+        """Return the per-customer arrays laid out as the sidecar of ``result_name``."""
+        arrays: list[tuple[str, npt.NDArray[Any]]] = [
+            (f"customers/{c}", d) for c, d in self.customers.items()
+        ]
+        arrays += [
+            ("customer_simulation", self.customer_simulation),
+            ("customer_assignment", self.population.assignment),
+            ("customer_usage_percent", self.customer_usage_percent),
+        ]
+        kinds = [name.split("/")[0] for name, _ in arrays]
+        return CustomerArrays(
+            file=sidecar_name(result_name),
+            arrays=tuple(
+                (name, np.ascontiguousarray(a, dtype=_SIDECAR_DTYPES[kind]))
+                for (name, a), kind in zip(arrays, kinds, strict=True)
+            ),
+        )
+
+    def document_and_sidecar(
+        self, result_name: str = "result.json", *, inline_max: int | None = None
+    ) -> tuple[bytes, CustomerArrays | None]:
+        """Return result.json's bytes and, above the inline limit, its sidecar.
+
+        For a caller with its own durable writer: write ``sidecar`` (when not None) as
+        ``sidecar.file`` next to the result file first, then the bytes as ``result_name``.
+
+        Parameters
+        ----------
+        result_name : str
+            Base name result.json will have; the sidecar is named after it.
+        inline_max : int, optional
+            Most customers kept inline; defaults to `INLINE_CUSTOMERS_MAX`.
+
+        Raises
+        ------
+        ValueError
+            When the result holds NaN or an infinity.
+        """
+        limit = INLINE_CUSTOMERS_MAX if inline_max is None else inline_max
+        m = self.population.assignment.shape[0]
+        sidecar = self.customer_arrays(result_name) if m > limit else None
+        if sidecar is not None:
+            # The same refusal as inline: a sidecar is result.json's arrays, not a new format.
+            for name, a in sidecar.arrays:
+                _check_finite(a, name)
+        return encode_document(self._document(lists=False, sidecar=sidecar)), sidecar
+
+    def save(self, path: str | os.PathLike[str], *, inline_max: int | None = None) -> None:
+        """Write result.json (and its sidecar above the inline limit) durably.
+
+        The sidecar first, then result.json: each under a unique temporary name in the same
+        directory, flushed, fsynced and renamed into place, then the directory fsynced; a crash
+        never leaves a result.json naming a missing or partial sidecar. A stale sidecar of an
+        earlier save to the same path is removed when the new result keeps its arrays inline.
+
+        Parameters
+        ----------
+        path : path-like
+            result.json to write.
+        inline_max : int, optional
+            Most customers kept inline; defaults to `INLINE_CUSTOMERS_MAX`.
+        """
         target = Path(path)
-        tmp = target.with_name(target.name + ".part")
-        tmp.write_text(json.dumps(self.to_dict(), allow_nan=False), encoding="utf-8")
-        tmp.replace(target)
+        content, sidecar = self.document_and_sidecar(target.name, inline_max=inline_max)
+        if sidecar is not None:
+            _durable_write(target.with_name(sidecar.file), sidecar.write)
+            _fsync_directory(target.parent)
+
+        def write_document(stream: IO[bytes]) -> None:
+            stream.write(content)
+
+        _durable_write(target, write_document)
+        if sidecar is None:
+            target.with_name(sidecar_name(target.name)).unlink(missing_ok=True)
+        _fsync_directory(target.parent)
 
     @classmethod
-    def from_dict(cls, doc: Mapping[str, Any]) -> CampaignResult:
-        """Rebuild a result from its result.json document.
+    def from_dict(
+        cls,
+        doc: Mapping[str, Any],
+        base_dir: str | os.PathLike[str] | None = None,
+        *,
+        verify: bool = False,
+    ) -> CampaignResult:
+        """Rebuild a result from its result.json document (schema 1 or 2).
+
+        Parameters
+        ----------
+        doc : mapping
+            The parsed result.json.
+        base_dir : path-like, optional
+            Directory of result.json; needed when the document names a sidecar.
+        verify : bool
+            Check the sidecar's SHA-256 too (reads the whole file); its size is always checked.
 
         Raises
         ------
         ResultError
-            When the document is not a campaign result of a known schema version.
+            When the document is not a campaign result of a known schema version, or is
+            damaged, or names a sidecar that is missing, of the wrong size (or, with
+            ``verify``, of the wrong content), or names one with no ``base_dir``.
         """
         if doc.get("kind") != "roadload.campaign_result":
             raise ResultError("not a roadload campaign result (no kind 'roadload.campaign_result')")
-        if doc.get("schema_version") != SCHEMA_VERSION:
-            raise ResultError(f"unsupported result schema_version {doc.get('schema_version')!r}")
+        version = doc.get("schema_version")
+        if version not in READABLE_SCHEMA_VERSIONS or isinstance(version, bool):
+            raise ResultError(
+                f"unsupported result schema_version {version!r} (this release reads "
+                f"{', '.join(map(str, READABLE_SCHEMA_VERSIONS))})"
+            )
         try:
             settings = CampaignSettings.from_dict(doc["settings"])
             criteria = settings.criteria
             n = settings.simulations_per_situation
+            # Schema 1 predates the key: its results all came from the first stream design.
+            streams = 1 if version == 1 else doc["random_streams"]
+            if not isinstance(streams, int) or isinstance(streams, bool):
+                raise ResultError(f"random_streams must be a whole number, got {streams!r}")
 
             def arr(value: Any, shape: tuple[int, ...]) -> npt.NDArray[np.float64]:
                 a = np.asarray(value, dtype=np.float64)
@@ -189,10 +601,30 @@ class CampaignResult:
                 speed_kmh=arr(draws["speed_kmh"], (n, N_SITUATIONS)),
             )
             m = int(settings.virtual_customers or 0)
-            population = PopulationDraws(
-                assignment=arr(doc["customer_assignment"], (m,)),
-                usage=arr(doc["customer_usage_percent"], (m, N_SITUATIONS)) / 100.0,
-            )
+            population: PopulationDraws
+            if "customer_arrays" in doc:
+                if base_dir is None:
+                    raise ResultError(
+                        "this result keeps its customers in the sidecar "
+                        f"{doc['customer_arrays'].get('file')!r}: give base_dir (the directory "
+                        "of result.json) or use CampaignResult.load"
+                    )
+                mapped = _map_sidecar(
+                    doc["customer_arrays"], Path(base_dir), criteria, m, verify=verify
+                )
+                population = _StoredPopulation(
+                    assignment=mapped["customer_assignment"],
+                    usage_percent=mapped["customer_usage_percent"],
+                    n_simulated=n,
+                    stored_index=mapped["customer_simulation"],
+                )
+                customers = {c: mapped[f"customers/{c}"] for c in criteria}
+            else:
+                population = PopulationDraws(
+                    assignment=arr(doc["customer_assignment"], (m,)),
+                    usage=arr(doc["customer_usage_percent"], (m, N_SITUATIONS)) / 100.0,
+                )
+                customers = {c: arr(doc["customers"][c], (m,)) for c in criteria}
             intervals = {
                 c: Interval(
                     float(v["estimate"]),
@@ -211,7 +643,7 @@ class CampaignResult:
                 dataset=RegionDataset.from_dict(str(doc["region"]), doc["dataset"]),
                 simulations=block,
                 population=population,
-                customers={c: arr(doc["customers"][c], (m,)) for c in criteria},
+                customers=customers,
                 quantiles={
                     c: {k: float(v) for k, v in q.items()} for c, q in doc["quantiles"].items()
                 },
@@ -222,31 +654,45 @@ class CampaignResult:
                     for c, v in doc.get("contributions", {}).items()
                 },
                 provenance=dict(doc.get("provenance", {})),
+                random_streams=streams,
             )
         except ResultError:
             raise
-        except (KeyError, TypeError, ValueError) as exc:
+        except (KeyError, TypeError, ValueError, AttributeError) as exc:
             what = f"missing field {exc.args[0]!r}" if isinstance(exc, KeyError) else str(exc)
             raise ResultError(f"damaged result document: {what}") from None
 
     @classmethod
-    def load(cls, path: str | os.PathLike[str]) -> CampaignResult:
-        """Read a result.json file.
+    def load(cls, path: str | os.PathLike[str], *, verify: bool = False) -> CampaignResult:
+        """Read a result.json file (schema 1 or 2), mapping its sidecar lazily if it has one.
+
+        Parameters
+        ----------
+        path : path-like
+            The result.json; a sidecar is looked for in the same directory.
+        verify : bool
+            Check the sidecar's SHA-256 too (reads the whole file); its size is always checked.
 
         Raises
         ------
         ResultError
-            When the file is not valid JSON or not a campaign result.
+            When the file is not valid JSON or not a campaign result, or its sidecar is missing
+            or damaged (see `from_dict`).
         """
+        target = Path(path)
         try:
-            doc = json.loads(Path(path).read_text(encoding="utf-8"))
-        except json.JSONDecodeError as exc:
+            content = target.read_bytes()
+            doc = orjson.loads(content)
+            if isinstance(doc, dict) and isinstance(doc.get("seed"), float):
+                # orjson reads integers beyond 64 bits as floats; a CLI seed may be one.
+                doc = json.loads(content)
+        except orjson.JSONDecodeError as exc:
+            if "UTF-8" in exc.msg:
+                raise ResultError(f"{path}: not a text file") from None
             raise ResultError(f"{path}: not JSON ({exc.msg} at line {exc.lineno})") from None
-        except UnicodeDecodeError:
-            raise ResultError(f"{path}: not a text file") from None
         if not isinstance(doc, dict):
             raise ResultError(f"{path}: not a roadload campaign result")
-        return cls.from_dict(doc)
+        return cls.from_dict(doc, base_dir=target.parent, verify=verify)
 
 
 def build_result(
@@ -258,6 +704,7 @@ def build_result(
     *,
     vehicle_overrides: Mapping[str, Any] | None = None,
     provenance: Mapping[str, Any] | None = None,
+    population_progress: Callable[[str, int, int], None] | None = None,
 ) -> CampaignResult:
     """Turn the simulations of all N customers into a population and its statistics.
 
@@ -275,6 +722,18 @@ def build_result(
         Customers 0..N−1, e.g. merged from chunks.
     vehicle_overrides, provenance : mapping, optional
         Recorded as given.
+    population_progress : callable, optional
+        Called as ``population_progress(stage, done, total)`` after each step: ``stage`` is
+        the step just finished (``"usage"``, ``"damage"``, ``"bootstrap"``,
+        ``"convergence"``), ``done`` of ``total`` steps (one per stage and criterion, one per
+        point of each convergence curve).
+
+    Notes
+    -----
+    The design-quantile bootstrap resamples the virtual customers one by one up to
+    `roadload._population.EXACT_BOOTSTRAP_DRAWS` replicates × customers (as before), and draws
+    their stage as order-statistic ranks above (`OrderStatisticPlan`, the same distribution);
+    the estimates are always the quantiles of the customers' damages.
     """
     n = settings.simulations_per_situation
     if not np.array_equal(simulations.indices, np.arange(n)):
@@ -290,20 +749,36 @@ def build_result(
         concentration=settings.usage_concentration,
         survey_rows=dataset.survey_rows,
     )
+    steps = 1 + len(simulations.damage) * (2 + len(convergence_sizes(n)))
+    done = 0
+
+    def step(stage: str, count: int = 1) -> None:
+        nonlocal done
+        done += count
+        if population_progress is not None:
+            population_progress(stage, done, steps)
+
+    step("usage")
     index = draws.simulation_index(n)
     scale = settings.mileage_km / settings.profile_length_km
     q = settings.design_quantile
-    # Drawn block by block whenever it is used: the whole plan is B × (N + M) indices.
-    plan = streamed_bootstrap_plan(seed, n, m, settings.bootstrap_replicates)
+    b = settings.bootstrap_replicates
+    # Small campaigns: customer by customer, drawn block by block whenever it is used (the
+    # whole plan is B × (N + M) indices). Large ones: the customers' stage as ranks, whose
+    # cost does not grow with M.
+    plan = campaign_bootstrap_plan(seed, n, m, b, q)
     customers, quantiles, intervals, convergence, contributions = {}, {}, {}, {}, {}
     for criterion, d in simulations.damage.items():
         damage = customer_damage(d, index, draws.usage, scale)
         customers[criterion] = damage
         quantiles[criterion] = quantile_table(damage)
+        contributions[criterion] = damage_contributions(d, index, draws.usage)
+        step("damage")
         reps = bootstrap_quantile(d, index, draws.usage, scale, q, plan)
         intervals[criterion] = percentile_interval(
             float(np.quantile(damage, q)), reps, settings.confidence_level
         )
+        step("bootstrap")
         convergence[criterion] = convergence_curve(
             d,
             draws,
@@ -312,8 +787,8 @@ def build_result(
             CONVERGENCE_REPLICATES,
             settings.confidence_level,
             stream_generator(seed, CONVERGENCE_STREAM),
+            progress=lambda count: step("convergence", count),
         )
-        contributions[criterion] = damage_contributions(d, index, draws.usage)
     prov = {"package": "roadload", "version": __version__, "dataset_source": dataset.source}
     prov.update(provenance or {})
     return CampaignResult(
@@ -343,6 +818,7 @@ def run_campaign(
     vehicle_overrides: Mapping[str, Any] | None = None,
     workers: int = 1,
     progress: ProgressCallback | None = None,
+    population_progress: Callable[[str, int, int], None] | None = None,
 ) -> CampaignResult:
     """Run a whole campaign: simulations, population, quantiles and intervals.
 
@@ -362,6 +838,8 @@ def run_campaign(
         Processes for the simulations.
     progress : callable, optional
         Called with the number of profiles finished (N × 15 in all).
+    population_progress : callable, optional
+        Called after each step of the population stage, as for `build_result`.
     """
     if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
         raise ValueError(f"seed must be a whole number >= 0, got {seed!r}")
@@ -374,7 +852,13 @@ def run_campaign(
     block = run_simulations(dataset, effective, resolved, seed, workers=workers, progress=progress)
     t1 = time.perf_counter()
     result = build_result(
-        dataset, effective, resolved, seed, block, vehicle_overrides=vehicle_overrides
+        dataset,
+        effective,
+        resolved,
+        seed,
+        block,
+        vehicle_overrides=vehicle_overrides,
+        population_progress=population_progress,
     )
     t2 = time.perf_counter()
     # Timings are facts about this run, not results: they live in provenance only.
