@@ -13,6 +13,14 @@ measured in the same run. Rows:
   many tiny chunks (N=64, L=0.2 km, chunk_size=1) through a ``--concurrency 1`` worker vs
   ``run_campaign(..., workers=1)``: (worker − in-process) / chunks.
 * ``submit_to_succeeded_2w`` (production: PostgreSQL + Redis), as the first row.
+* ``large_result_*`` (in-process app on SQLite, ``--large-customers`` M, default 10⁶): a
+  synthetic result written with `roadload.CampaignResult.save` (per-customer arrays in the
+  ``result.json.customers.bin`` sidecar) and four requests through the app: the result page
+  (``/results``), the quantile plot, the first customer page and the whole customers CSV,
+  each cold (empty caches) and warm; peer: the previous release's path on the same result
+  stored inline, ``json.loads`` of the whole result.json and ``CampaignResult.from_dict``
+  (what the service did before its first answer), plus the figure or CSV built from it.
+  ``--only-large`` runs this section alone.
 
 Worker start-up is not timed (the clock starts once the worker logs "ready"). The production
 setup uses a fresh PostgreSQL database created and dropped through the ``test`` database at
@@ -47,7 +55,8 @@ from roadload_service.migrations import upgrade
 from roadload_service.seed import ADMIN_USERNAME, seed
 from roadload_service.settings import Settings
 
-GOALS = {"submit_to_succeeded_2w_s": 15.0, "speedup_2w_vs_1w": 1.7}
+GOALS = {"submit_to_succeeded_2w_s": 15.0, "speedup_2w_vs_1w": 1.7, "large_result_request_s": 1.0}
+REPO = Path(__file__).resolve().parent.parent
 POSTGRES_URL = os.environ.get(
     "ROADLOAD_TEST_POSTGRES_URL", "postgresql+psycopg://postgres@127.0.0.1:5432/test"
 )
@@ -321,13 +330,146 @@ def stop_process(proc: subprocess.Popen[bytes]) -> None:
             proc.wait(timeout=10)
 
 
+def _store_large(settings: Settings, m: int) -> tuple[int, int, dict[str, str], Path]:
+    """Store a synthetic M-customer result as two succeeded campaigns, sidecar and inline.
+
+    Returns the sidecar campaign's id, the inline one's, the owner's headers and the inline
+    result.json: every array in it, as the previous release stored any M (the peer's input).
+    """
+    sys.path.insert(0, str(REPO))  # the tests' synthetic result and row factories
+    from tests.service.campaigns.synthetic import synthetic_result
+    from tests.service.factories import make_campaign
+
+    from roadload_service.auth.tokens import create_token
+    from roadload_service.campaigns.storage import result_relpath
+    from roadload_service.jobs import service as jobs
+    from roadload_service.jobs.models import Job, JobKind, JobStatus
+
+    result = synthetic_result(m, seed=SEED)
+    ids: list[int] = []
+    with session_factory(create_db_engine(settings))() as session:
+        owner_id = 0
+        for inline_max in (None, m):
+            campaign = make_campaign(session, settings.data_dir)
+            campaign.settings = result.settings.to_dict()
+            if owner_id:
+                campaign.owner_id = owner_id
+            owner_id = campaign.owner_id
+            job = Job(kind=JobKind.CAMPAIGN.value, status=JobStatus.RUNNING.value)
+            job.owner_id = owner_id
+            session.add(job)
+            session.flush()
+            campaign.job_id = job.id
+            relpath = result_relpath(campaign.id)
+            (settings.data_dir / relpath).parent.mkdir(parents=True, exist_ok=True)
+            result.save(settings.data_dir / relpath, inline_max=inline_max)
+            jobs.mark_succeeded(session, job.id)
+            campaign.result_path = relpath
+            ids.append(campaign.id)
+        session.commit()
+    token = create_token(settings, owner_id)
+    inline = settings.data_dir / result_relpath(ids[1])
+    return ids[0], ids[1], {"Authorization": f"Bearer {token}"}, inline
+
+
+def large_result_rows(table: Table, root: Path, m: int, repeats: int) -> None:
+    """Time the result page, quantile plot, first customer page and CSV of an M-customer result."""
+    import json
+
+    from fastapi.testclient import TestClient
+
+    from roadload_service.app import create_app
+    from roadload_service.campaigns import customers, plots, result_files
+
+    settings = Settings(data_dir=root / "large")
+    upgrade(settings)
+    campaign_id, inline_id, headers, inline = _store_large(settings, m)
+    base = f"/api/v1/campaigns/{campaign_id}"
+    criterion = roadload.CampaignSettings().criteria[0]
+    requests = {
+        "result_page": f"{base}/results",
+        "quantile_plot": f"{base}/plots/quantile?criterion={criterion}",
+        "first_customer_page": f"{base}/customers",
+        "customers_csv": f"{base}/results.csv",
+    }
+    timings: dict[str, tuple[float, float, int]] = {}
+    result_files.clear_caches()
+    with TestClient(create_app(settings)) as client:
+        # The app's own first-request costs (connections, token checks) are not the result's.
+        client.get(base, headers=headers).raise_for_status()
+        t0 = time.perf_counter()
+        old_page = client.get(f"/api/v1/campaigns/{inline_id}/results", headers=headers)
+        old_page_s = time.perf_counter() - t0
+        old_page.raise_for_status()
+        del old_page
+        for name, url in requests.items():
+            runs = []
+            for _ in range(1 + repeats):
+                t0 = time.perf_counter()
+                response = client.get(url, headers=headers)
+                runs.append(time.perf_counter() - t0)
+                if response.status_code != 200:
+                    raise RuntimeError(f"{url}: {response.status_code} {response.text[:200]}")
+            timings[name] = (runs[0], min(runs[1:]), len(response.content))
+    sidecar = settings.data_dir / f"campaigns/{campaign_id}/result.json.customers.bin"
+    stored_mb = (settings.data_dir / f"campaigns/{campaign_id}/result.json").stat().st_size / 1e6
+
+    # The previous release's path, on the same result stored inline.
+    text = inline.read_bytes()
+    t0 = time.perf_counter()
+    doc = json.loads(text)
+    roadload.CampaignResult.from_dict(doc)
+    parse_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    plots.quantile_figure([("peer", doc)], criterion)
+    plot_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    csv_mb = len(customers.customers_csv(doc)) / 1e6
+    csv_s = time.perf_counter() - t0
+    peers = {
+        "result_page": (old_page_s, "GET /results of the inline copy: all of it sent"),
+        "quantile_plot": (parse_s + plot_s, "json.loads + from_dict + figure"),
+        "first_customer_page": (parse_s, "json.loads + from_dict (no page route before)"),
+        "customers_csv": (parse_s + csv_s, f"json.loads + from_dict + whole CSV {csv_mb:.0f} MB"),
+    }
+    setup = f"app, M={m:,}"
+    for name, (cold, warm, size) in timings.items():
+        peer, how = peers[name]
+        table.add(
+            f"large_result_{name}",
+            setup,
+            f"{cold:.3f} s cold, {warm:.3f} s warm",
+            f"{peer / cold:.1f}x faster",
+            f"previous path {peer:.2f} s ({how}; inline result.json {len(text) / 1e6:.0f} MB)",
+            f"{size / 1e6:.2f} MB sent; result.json {stored_mb:.2f} MB + sidecar "
+            f"{sidecar.stat().st_size / 1e6:.0f} MB; "
+            + (
+                "streamed, no goal"
+                if name == "customers_csv"
+                else f"goal <= {GOALS['large_result_request_s']:g} s"
+            ),
+        )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--skip-production", action="store_true")
     parser.add_argument("--repeats", type=int, default=2, help="repeats of the tiny campaigns")
+    parser.add_argument(
+        "--large-customers", type=int, default=1_000_000, help="M of the large-result rows"
+    )
+    parser.add_argument("--only-large", action="store_true", help="the large-result rows only")
     args = parser.parse_args()
     table = Table()
     print(f"cpus: {os.cpu_count()}, load average: {os.getloadavg()}", flush=True)
+    if args.only_large:
+        root = Path(tempfile.mkdtemp(prefix="rl-bench-large-"))
+        try:
+            large_result_rows(table, root, args.large_customers, args.repeats)
+        finally:
+            shutil.rmtree(root, ignore_errors=True)
+        table.print()
+        return
 
     # In-process peers. One small warm-up so numba's cache is loaded before timing.
     in_process({"simulations_per_situation": 2, "profile_length_km": 0.2}, 1)
@@ -382,6 +524,7 @@ def main() -> None:
                     stop_process(redis_proc)
                 if db_name is not None:
                     drop_postgres_database(db_name)
+        large_result_rows(table, root, args.large_customers, args.repeats)
     finally:
         shutil.rmtree(root, ignore_errors=True)
     table.print()

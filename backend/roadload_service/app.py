@@ -26,6 +26,7 @@ from roadload_service.audit import views as audit_views
 from roadload_service.auth import admin_views as auth_admin_views
 from roadload_service.auth import deps as auth_deps
 from roadload_service.auth import views as auth_views
+from roadload_service.campaigns import customer_views
 from roadload_service.campaigns import views as campaigns_views
 from roadload_service.datasets import views as datasets_views
 from roadload_service.db import create_db_engine, read_only, session_factory
@@ -47,6 +48,7 @@ ROUTERS: tuple[APIRouter, ...] = (
     datasets_views.router,
     vehicles_views.router,
     measurements_views.router,
+    customer_views.router,
     campaigns_views.router,
     jobs_views.router,
     estimations_views.router,

@@ -34,6 +34,8 @@ class Settings(BaseSettings):
         Largest page a list endpoint returns.
     max_virtual_customers, max_simulations_per_situation : int
         Upper bounds of a campaign's size, so one request cannot occupy the workers for days.
+        Defaults: 1 000 000 virtual customers (results above 100 000 keep their per-customer
+        arrays in a binary sidecar the API pages from) and 1 000 simulated customers.
     max_measurement_samples, max_measurement_channels : int
         Largest recording accepted at upload: time samples and channels (422 above them,
         nothing stored). Defaults: 20 million samples (11 h at 500 Hz), 256 channels.
@@ -48,7 +50,7 @@ class Settings(BaseSettings):
         ``parse_timeout_s``).
     max_survey_rows : int
         Largest survey CSV imported into a dataset version, in respondent rows (422 above it,
-        counted before the rows are parsed). Default: as `max_virtual_customers`.
+        counted before the rows are parsed). Default: 100 000.
     max_campaign_samples : int
         Largest campaign accepted at submission, in simulated road samples: simulated
         customers × situations × profile length ÷ spatial step (422 above it). The default,
@@ -59,10 +61,12 @@ class Settings(BaseSettings):
         road download, so this bounds their memory (8 bytes a sample and a few copies). The
         default, 4·10⁶, is 200 km at 0.05 m, ten times the paper's profile.
     max_bootstrap_draws : int
-        Largest bootstrap of a campaign: replicates × virtual customers (422 at submission
-        above it). The bootstrap is drawn in blocks, so its memory is bounded whatever the
-        size; this bounds its time, in the worker and in every comparison the API computes.
-        The default, 10⁸, is 1000 replicates of the largest population.
+        Largest bootstrap of a campaign, in customer evaluations (`roadload.bootstrap_work`:
+        replicates × virtual customers when the customers are resampled one by one, up to
+        10⁷; above, simulated customers × (virtual customers + replicates × histogram bins));
+        422 at submission above it. Its memory is bounded whatever the size; this bounds its
+        time, in the worker and in every comparison the API computes. The default, 3·10⁸, takes
+        a million customers with up to about 250 simulated customers at 1000 replicates.
     max_active_jobs_per_user : int
         Queued or running jobs a user may have; one more is refused with 429. A comparison
         counts as one while the API computes it.
@@ -140,7 +144,7 @@ class Settings(BaseSettings):
     admin_password: SecretStr | None = None
     max_upload_bytes: int = Field(default=512 * 1024 * 1024, gt=0)
     pagination_max_limit: int = Field(default=500, gt=0)
-    max_virtual_customers: int = Field(default=100_000, gt=0)
+    max_virtual_customers: int = Field(default=1_000_000, gt=0)
     max_simulations_per_situation: int = Field(default=1_000, gt=0)
     max_measurement_samples: int = Field(default=20_000_000, gt=0)
     max_measurement_channels: int = Field(default=256, gt=0)
@@ -150,7 +154,7 @@ class Settings(BaseSettings):
     parse_concurrency: int = Field(default=2, gt=0)
     max_survey_rows: int = Field(default=100_000, gt=0)
     max_profile_samples: int = Field(default=4_000_000, gt=0)
-    max_bootstrap_draws: int = Field(default=100_000_000, gt=0)
+    max_bootstrap_draws: int = Field(default=300_000_000, gt=0)
     max_active_jobs_per_user: int = Field(default=25, gt=0)
     login_rate_per_minute: int = Field(default=100, ge=0)
     submit_rate_per_minute: int = Field(default=120, ge=0)

@@ -31,7 +31,7 @@ from fastapi import FastAPI
 from sqlalchemy import Engine, select, update
 from sqlalchemy.orm import Session
 
-from roadload import N_SITUATIONS, bootstrap_quantile, streamed_bootstrap_plan
+from roadload import N_SITUATIONS, bootstrap_quantile, bootstrap_work, streamed_bootstrap_plan
 from roadload_service.api.bodies import ANONYMOUS_SETTING, BodyLimitMiddleware
 from roadload_service.api.deps import Page
 from roadload_service.api.limits import TokenBucket, purge_idle_buckets, username_key
@@ -431,15 +431,29 @@ def test_a_variant_is_held_to_its_parents_size(
 
 
 # -- pagination ---------------------------------------------------------------------------------
+def _takes_page(target: Any, depth: int = 0) -> bool:
+    """Whether ``target`` takes a `Page`, itself or through a class dependency it takes.
+
+    A list route takes the ``PageDep`` directly or a bundle of dependencies (a dataclass such as
+    ``auth.contexts.Listing``) that holds it; three levels cover every bundle of the API.
+    """
+    hints = get_type_hints(target).values()
+    if Page in hints:
+        return True
+    return depth < 3 and any(
+        isinstance(hint, type) and _takes_page(hint, depth + 1)
+        for hint in hints
+        if getattr(hint, "__module__", "").startswith("roadload_service")
+    )
+
+
 def _paged_routes(app: FastAPI) -> list[str]:
     """GET routes taking a `Page` (the ``PageDep`` of `roadload_service.api.deps`)."""
     return sorted(
         {
             route.path
             for route in iter_routes(app)
-            if route.method == "GET"
-            and route.endpoint is not None
-            and Page in get_type_hints(route.endpoint).values()
+            if route.method == "GET" and route.endpoint is not None and _takes_page(route.endpoint)
         }
     )
 
@@ -525,17 +539,31 @@ def test_a_variant_is_held_to_the_profile_limit_in_force(
 def test_a_bootstrap_above_replicates_times_customers_is_422(
     limited_app: ClientFactory, settings: Settings, engineer: Actor
 ) -> None:
-    # The issue's case: 10⁵ replicates of 10⁵ customers, a plan of 80 GB of int64.
+    # 10⁵ replicates of 10⁵ customers: customer by customer a plan of 80 GB of int64; drawn
+    # as ranks it still sums 10⁵ × N histograms of 1024 bins, above the default at N = 4.
     client = limited_app()
-    body = {**NOWHERE, "bootstrap_replicates": 100_000, "virtual_customers": 100_000}
+    body = {
+        **NOWHERE,
+        "simulations_per_situation": 4,
+        "bootstrap_replicates": 100_000,
+        "virtual_customers": 100_000,
+    }
     problem = refused(client.post(CAMPAIGNS, json=body, headers=engineer.headers), 422)
     assert problem["title"] == "Bootstrap too large"
-    assert problem["draws"] == 10**10 and problem["limit"] == settings.max_bootstrap_draws
+    work = bootstrap_work(4, 100_000, 100_000)
+    assert not work.exact and work.evaluations == 4 * (100_000 + 100_000 * 1024)
+    assert problem["draws"] == work.evaluations
+    assert problem["limit"] == settings.max_bootstrap_draws
     assert problem["setting"] == "ROADLOAD_MAX_BOOTSTRAP_DRAWS"
-    assert "100000 replicates × 100000 virtual customers = 1e+10" in problem["detail"]
-    # At the limit it goes on (the region is unknown: the service's 422).
-    at_limit = {**body, "bootstrap_replicates": settings.max_bootstrap_draws // 100_000}
-    assert_problem(client.post(CAMPAIGNS, json=at_limit, headers=engineer.headers), 422, "region")
+    assert work.description in problem["detail"]
+    # Customer by customer, the limit counts replicates × customers: lowered to 20 × 10⁵,
+    # 20 replicates go on (the region is unknown: the service's 422) and 21 are refused.
+    lowered = limited_app(max_bootstrap_draws=20 * 100_000)
+    small = {**body, "bootstrap_replicates": 20}
+    assert_problem(lowered.post(CAMPAIGNS, json=small, headers=engineer.headers), 422, "region")
+    over = {**body, "bootstrap_replicates": 21}
+    problem = refused(lowered.post(CAMPAIGNS, json=over, headers=engineer.headers), 422)
+    assert "21 replicates × 100000 virtual customers = 2.1e+06" in problem["detail"]
 
 
 def test_a_bootstrap_of_the_surveyed_population_is_held_to_the_limit(

@@ -15,7 +15,8 @@ from sqlalchemy.orm import Session
 from roadload import CampaignResult, ComparisonError, compare
 from roadload_service.campaigns.models import Campaign
 from roadload_service.campaigns.models import Comparison as ComparisonRow
-from roadload_service.campaigns.results import campaign_result, get_campaign, result_document
+from roadload_service.campaigns.result_files import campaign_result, result_document
+from roadload_service.campaigns.results import get_campaign
 from roadload_service.campaigns.service import (
     CampaignInputError,
     CampaignNotFoundError,

@@ -11,12 +11,12 @@ flag, and the files are written durably before the rows naming them are committe
    chunk rows present; the chunk that completes the set sends the aggregation, claimed by a
    conditional update so it is sent once.
 2. `aggregate` merges the chunk files, builds the result with `roadload.build_result`, writes
-   ``result.json`` and marks the job succeeded.
+   ``result.json`` (and its per-customer sidecar above 100 000 customers) with
+   `roadload.CampaignResult.save` and marks the job succeeded.
 """
 
 from __future__ import annotations
 
-import json
 import logging
 import time
 from dataclasses import dataclass
@@ -55,7 +55,6 @@ from roadload_service.datasets.service import load_version
 from roadload_service.db import run_transaction, utcnow
 from roadload_service.faults import crash_point
 from roadload_service.jobs import service as jobs
-from roadload_service.jobs.files import write_durably
 from roadload_service.jobs.models import Job
 from roadload_service.jobs.queue import TASK_AGGREGATE
 from roadload_service.jobs.reporter import Reporter, beat_interval
@@ -355,8 +354,12 @@ def _build_and_save(
     inputs: _Inputs,
     rows: list[CampaignChunk],
     overrides: dict[str, Any],
+    reporter: Reporter,
 ) -> tuple[str | None, list[int]]:
     """Merge the chunk files, build the result and save it durably.
+
+    The population stage's steps (usage, damage, bootstrap and convergence per criterion)
+    set the aggregation task's progress through ``reporter``; its beats write it.
 
     Returns the result's relative path, or None and the indices of unreadable chunk files.
     """
@@ -379,11 +382,16 @@ def _build_and_save(
         SimulationBlock.concatenate(blocks),
         vehicle_overrides=overrides,
         provenance={"campaign_id": campaign_id, "chunks": len(rows), "runner": "celery"},
+        population_progress=lambda _stage, done, total: reporter.set_fraction(done / total),
     )
     result.provenance["timing_s"] = {"population": round(time.perf_counter() - t0, 3)}
     relpath = result_relpath(campaign_id)
-    content = json.dumps(result.to_dict(), allow_nan=False).encode("utf-8")
-    write_durably(settings.data_dir / relpath, lambda fh: fh.write(content))
+    target = settings.data_dir / relpath
+    target.parent.mkdir(parents=True, exist_ok=True)
+    # The core writes result.json and, above 100 000 customers, its binary sidecar
+    # (result.json.customers.bin) that the API pages from, each under a unique temporary
+    # name, fsynced and renamed: a crash leaves the old pair or the new one.
+    result.save(target)
     return relpath, []
 
 
@@ -441,7 +449,9 @@ def aggregate(
     reporter = Reporter(session_factory, CampaignTask, attempt, beat_interval(stale_after_s))
     try:
         with reporter.beating():
-            relpath, unreadable = _build_and_save(settings, campaign_id, inputs, rows, overrides)
+            relpath, unreadable = _build_and_save(
+                settings, campaign_id, inputs, rows, overrides, reporter
+            )
     except BaseException:
         unit_duration(KIND, kind.value, time.monotonic() - began, "failed")
         raise

@@ -15,7 +15,7 @@ from typing import Any
 from fastapi import Request
 from sqlalchemy.orm import Session
 
-from roadload import N_SITUATIONS, CampaignSettings
+from roadload import N_SITUATIONS, CampaignSettings, bootstrap_work
 from roadload_service.api.errors import ProblemError
 from roadload_service.api.limits import check_submit_rate, limiters
 from roadload_service.datasets.models import DatasetVersion, Region
@@ -211,10 +211,11 @@ def check_bootstrap_size(
 
     Notes
     -----
-    The bootstrap resamples all M customers in each of B replicates (METHOD.md §7), in the
-    worker and again in the API for every comparison of the campaign. It is drawn in blocks
-    (`roadload.StreamedBootstrapPlan`), so its memory no longer grows with B × M; its time
-    does, and comparisons are answered synchronously.
+    The bootstrap runs in the worker and again in the API for every comparison of the
+    campaign (answered synchronously). Small populations resample the M customers one by one
+    in each of B replicates (METHOD.md §7): B × M evaluations. Large ones draw the customers'
+    stage as order-statistic ranks: one pass counting every customer's damage on every
+    simulated customer's roads, plus B sums of N histograms (`roadload.bootstrap_work`).
     """
     resolved = _resolved_or_none(settings_overrides)
     if resolved is None:
@@ -223,15 +224,18 @@ def check_bootstrap_size(
     customers = customers if customers is not None else default_customers
     if customers is None:
         return
-    draws = resolved.bootstrap_replicates * customers
+    work = bootstrap_work(
+        resolved.simulations_per_situation, customers, resolved.bootstrap_replicates
+    )
+    draws = work.evaluations
     limit = settings.max_bootstrap_draws
     if draws <= limit:
         return
     raise ProblemError(
         422,
-        f"bootstrap too large: {resolved.bootstrap_replicates} replicates × {customers} virtual "
-        f"customers = {draws:.3g} resampled customers, above the limit of {limit:.3g} on this "
-        "service (ROADLOAD_MAX_BOOTSTRAP_DRAWS); use fewer replicates or customers",
+        f"bootstrap too large: {work.description} = {draws:.3g} customer evaluations, above "
+        f"the limit of {limit:.3g} on this service (ROADLOAD_MAX_BOOTSTRAP_DRAWS); use fewer "
+        "replicates, customers or simulated customers",
         title="Bootstrap too large",
         draws=draws,
         limit=limit,

@@ -37,7 +37,11 @@ PROBABILITY_TICKS: tuple[float, ...] = (
 """Tick labels of the normal-probability axis (placed at their probits Φ⁻¹(p))."""
 
 MAX_CURVE_POINTS = 5000
-"""Longest empirical curve sent; larger populations are thinned to evenly spaced ranks."""
+"""Most points of an empirical curve sent; larger populations are thinned (`thin_ranks`)."""
+
+TAIL_POINTS = 1000
+"""Points kept exactly at each end of a thinned curve: the TAIL_POINTS least and most damaged
+customers (the top 1 % of up to 100 000 customers, the top 0.1 % of a million)."""
 
 
 def _probit(p: npt.ArrayLike) -> npt.NDArray[np.float64]:
@@ -49,12 +53,33 @@ def _floats(values: npt.ArrayLike) -> list[float]:
     return [float(v) for v in np.asarray(values, dtype=np.float64).ravel()]
 
 
-def _thin(n: int) -> npt.NDArray[np.int64]:
-    """Return the ranks to draw of ``n`` sorted values (all of them, or evenly spaced ones)."""
+def thin_ranks(n: int) -> npt.NDArray[np.int64]:
+    """Return the ranks to draw of ``n`` sorted values: all of them, or at most 5 000.
+
+    Above `MAX_CURVE_POINTS` values, the `TAIL_POINTS` lowest and highest ranks are all kept
+    (the extremes are what a durability engineer reads off a quantile plot) and the middle
+    is an even subsample of the remaining budget, so a curve has exactly `MAX_CURVE_POINTS`
+    points whatever ``n`` is.
+
+    Returns
+    -------
+    numpy.ndarray of int64
+        Increasing ranks in 0..n-1.
+    """
     if n <= MAX_CURVE_POINTS:
         return np.arange(n, dtype=np.int64)
-    # Both ends are kept: the extremes are what a durability engineer looks at.
-    return np.unique(np.linspace(0, n - 1, MAX_CURVE_POINTS).round().astype(np.int64))
+    middle = MAX_CURVE_POINTS - 2 * TAIL_POINTS
+    # n > MAX_CURVE_POINTS: the middle ranks TAIL_POINTS..n-TAIL_POINTS-1 are more than
+    # `middle`, so `middle` evenly spaced ones, ends included, are more than 1 apart and stay
+    # distinct once rounded.
+    inner = np.linspace(TAIL_POINTS, n - TAIL_POINTS - 1, middle).round()
+    return np.concatenate(
+        [
+            np.arange(TAIL_POINTS, dtype=np.int64),
+            inner.astype(np.int64),
+            np.arange(n - TAIL_POINTS, n, dtype=np.int64),
+        ]
+    )
 
 
 def hazen_positions(n: int) -> npt.NDArray[np.float64]:
@@ -112,15 +137,16 @@ def quantile_figure(
     data: list[dict[str, Any]] = []
     for label, doc in curves:
         damage = np.sort(np.asarray(doc["customers"][criterion], dtype=np.float64))
-        keep = _thin(damage.size)
-        y = _probit(hazen_positions(damage.size))
+        keep = thin_ranks(damage.size)
+        # Hazen positions of the kept ranks only: (i − 0.5) / n with i = rank + 1.
+        y = _probit((keep + 0.5) / damage.size)
         data.append(
             {
                 "type": "scatter",
                 "mode": "lines+markers",
                 "name": label,
                 "x": _floats(damage[keep]),
-                "y": _floats(y[keep]),
+                "y": _floats(y),
                 "marker": {"size": 3},
                 "hovertemplate": "D = %{x:.4g}<extra>" + label + "</extra>",
             }
@@ -271,16 +297,16 @@ def life_figure(
     for (label, doc), table in zip(curves, tables, strict=True):
         damage = np.sort(np.asarray(doc["customers"][criterion], dtype=np.float64))
         m = damage.size
-        keep = _thin(m)
-        percent = 100.0 * np.arange(m) / max(m - 1, 1)
-        life = target / damage * mileage
+        keep = thin_ranks(m)
+        percent = 100.0 * keep / max(m - 1, 1)
+        life = target / damage[keep] * mileage
         data.append(
             {
                 "type": "scatter",
                 "mode": "lines",
                 "name": label,
-                "x": _floats(percent[keep]),
-                "y": _floats(life[keep]),
+                "x": _floats(percent),
+                "y": _floats(life),
                 "hovertemplate": "%{x:.2f} %: %{y:.4g} km<extra>" + label + "</extra>",
             }
         )

@@ -4,20 +4,21 @@
 about them for the API. Every function raises the service's errors
 (`CampaignNotFoundError` → 404, `CampaignInputError` → 422, `CampaignStateError` → 409), which
 the views map to problems.
+
+The result files themselves (summary, lazy per-customer arrays) are read by
+`roadload_service.campaigns.result_files`; pages of virtual customers and their CSV by
+`roadload_service.campaigns.customers`.
 """
 
 from __future__ import annotations
 
 import csv
 import io
-import json
 import logging
 import shutil
-from collections.abc import Iterator
+from collections.abc import Hashable, Iterator
 from dataclasses import dataclass
-from functools import lru_cache
-from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 from sqlalchemy import func, select
@@ -25,7 +26,6 @@ from sqlalchemy.orm import Session
 
 from roadload import (
     SITUATIONS,
-    CampaignResult,
     CampaignSettings,
     iter_opencrg,
     iter_profile_csv,
@@ -33,6 +33,11 @@ from roadload import (
 )
 from roadload_service.campaigns import references
 from roadload_service.campaigns.models import Campaign
+from roadload_service.campaigns.result_files import (
+    check_criterion,
+    forget_directory,
+    result_document,
+)
 from roadload_service.campaigns.service import (
     CampaignInputError,
     CampaignNotFoundError,
@@ -47,6 +52,9 @@ from roadload_service.jobs.models import Job, JobStatus
 from roadload_service.settings import Settings
 
 log = logging.getLogger(__name__)
+
+_K = TypeVar("_K", bound=Hashable)
+_V = TypeVar("_V")
 
 ROAD_FORMATS = ("csv", "crg")
 SIMULATION_ORDERS = ("severity", "index")
@@ -167,95 +175,10 @@ def delete_campaign(session: Session, settings: Settings, campaign_id: int) -> N
         session.delete(job)
     session.commit()
     # Files last: a failed commit must not leave a row whose files are gone.
-    shutil.rmtree(settings.data_dir / campaign_dir(campaign_id), ignore_errors=True)
-
-
-# -- results ------------------------------------------------------------------------------------
-def _result_path(settings: Settings, campaign: Campaign) -> Path:
-    if campaign.result_path is None:
-        session = Session.object_session(campaign)
-        job = None
-        if session is not None and campaign.job_id is not None:
-            job = session.get(Job, campaign.job_id)
-        status = job.status if job is not None else "unknown"
-        raise CampaignStateError(
-            f"campaign {campaign.id} has no result yet (status {status}); results exist once it "
-            "has succeeded"
-        )
-    return settings.data_dir / campaign.result_path
-
-
-@lru_cache(maxsize=16)
-def _parsed(path: str, mtime_ns: int, size: int) -> tuple[dict[str, Any], CampaignResult]:
-    # Keyed on the file's identity as well as its name: SQLite may reuse the id (and so the
-    # path) of a deleted campaign, and a cached result must never outlive its file.
-    doc: dict[str, Any] = json.loads(Path(path).read_text(encoding="utf-8"))
-    return doc, CampaignResult.from_dict(doc)
-
-
-def _load(settings: Settings, campaign: Campaign) -> tuple[dict[str, Any], CampaignResult]:
-    path = _result_path(settings, campaign)
-    try:
-        stat = path.stat()
-    except FileNotFoundError:
-        raise CampaignStateError(f"campaign {campaign.id}: its result file is missing") from None
-    return _parsed(str(path), stat.st_mtime_ns, stat.st_size)
-
-
-def result_bytes(settings: Settings, campaign: Campaign) -> bytes:
-    """Return the campaign's result.json as stored (the CLI's document), byte for byte.
-
-    Raises
-    ------
-    CampaignStateError
-        The campaign has not succeeded.
-    """
-    path = _result_path(settings, campaign)
-    try:
-        return path.read_bytes()
-    except FileNotFoundError:
-        raise CampaignStateError(f"campaign {campaign.id}: its result file is missing") from None
-
-
-def result_document(settings: Settings, campaign: Campaign) -> dict[str, Any]:
-    """Return the parsed result.json (shared: callers must not modify it)."""
-    return _load(settings, campaign)[0]
-
-
-def campaign_result(settings: Settings, campaign: Campaign) -> CampaignResult:
-    """Return the campaign's `roadload.CampaignResult` (shared: treat it as read-only)."""
-    return _load(settings, campaign)[1]
-
-
-def check_criterion(doc: dict[str, Any], criterion: str | None) -> str:
-    """Return ``criterion``, or the result's first one when None.
-
-    Raises
-    ------
-    CampaignInputError
-        The result has no such criterion.
-    """
-    criteria = list(doc["settings"]["criteria"])
-    if criterion is None:
-        return str(criteria[0])
-    if criterion not in criteria:
-        raise CampaignInputError(
-            f"criterion must be one of {', '.join(criteria)} for this campaign, got {criterion!r}"
-        )
-    return criterion
-
-
-def customers_csv(doc: dict[str, Any]) -> str:
-    """Return one row per virtual customer: index, simulated customer, damage per criterion."""
-    criteria = list(doc["settings"]["criteria"])
-    out = io.StringIO()
-    writer = csv.writer(out, lineterminator="\n")
-    writer.writerow(["customer", "simulated_customer", *(f"damage_{c}" for c in criteria)])
-    columns = [doc["customers"][c] for c in criteria]
-    for i, s in enumerate(doc["customer_simulation"]):
-        # repr: the shortest text that reads back as the same float64.
-        writer.writerow([i, s, *(repr(float(col[i])) for col in columns)])
-    return out.getvalue()
+    directory = settings.data_dir / campaign_dir(campaign_id)
+    shutil.rmtree(directory, ignore_errors=True)
+    # A mapped sidecar would otherwise hold the deleted file's disk space until evicted.
+    forget_directory(directory)
 
 
 def simulations_csv(doc: dict[str, Any]) -> str:
@@ -408,7 +331,12 @@ def road_file(
     if version is None:
         raise CampaignStateError(f"campaign {campaign.id}: its dataset version is gone")
     dataset = load_version(version, settings.data_dir)
-    s0, theta, speed, profile = regenerate_road(dataset, config, int(campaign.seed), s, j)
+    # A result of the schema-1 release (no random_streams member) drew its roads from the
+    # streams of that release: rebuilt with those, it is still the very road it simulated.
+    streams = int(result_document(settings, campaign).get("random_streams", 1))
+    s0, theta, speed, profile = regenerate_road(
+        dataset, config, int(campaign.seed), s, j, streams=streams
+    )
     sit = SITUATIONS[j]
     stem = f"campaign{campaign.id}_s{s}_j{j}_{sit.road_type}"
     if fmt == "csv":

@@ -1,7 +1,9 @@
 """Campaign status and progress as the API and dashboard show them.
 
-The progress is the fraction of simulated customers done, the running chunks' own progress
-included; the ETA extrapolates it from the job's start.
+The progress covers both stages of a campaign: the simulations (the fraction of simulated
+customers done, the running chunks' own progress included) and the population stage (the
+aggregation task's progress, which the core reports stage by stage), each weighted by its
+expected share of the work (`population_weight`). The ETA extrapolates it from the job's start.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ from typing import Any
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
+from roadload import N_SITUATIONS
 from roadload_service.campaigns.models import (
     Campaign,
     CampaignChunk,
@@ -33,7 +36,32 @@ class _ChunkState:
     progress: float
 
 
-def _fraction(campaign: Campaign, done: set[int], chunks: list[_ChunkState]) -> float:
+# Seconds of one core per simulated kilometre (about 15 ms a 20 km profile at the defaults,
+# docs/road_model.md) and per virtual customer and criterion in the population stage (about
+# 2.5 µs: 5 s for 10⁶ customers and two criteria, docs/campaign.md). Only their ratio matters:
+# it splits the progress bar between the stages, it promises no time.
+_SIMULATION_S_PER_KM = 0.75e-3
+_POPULATION_S_PER_CUSTOMER = 2.5e-6
+
+
+def population_weight(settings: dict[str, Any]) -> float:
+    """Return the population stage's expected share of a campaign's work, in [0, 1).
+
+    ``settings`` are the campaign's stored (resolved) settings: N, L, M and the criteria. A
+    paper-sized campaign (N = 50, L = 20 km, M = 2 000) gets 0.1 %; a million customers on
+    2 km profiles about 80 %.
+    """
+    n = int(settings.get("simulations_per_situation", 1))
+    length = float(settings.get("profile_length_km", 0.0))
+    m = int(settings.get("virtual_customers") or 0)
+    criteria = len(settings.get("criteria") or ()) or 1
+    simulation = n * N_SITUATIONS * length * _SIMULATION_S_PER_KM
+    population = m * criteria * _POPULATION_S_PER_CUSTOMER
+    total = simulation + population
+    return population / total if total > 0 else 0.0
+
+
+def _simulated(campaign: Campaign, done: set[int], chunks: list[_ChunkState]) -> float:
     n = int(campaign.settings["simulations_per_situation"])
     customers = 0.0
     for task in chunks:
@@ -42,24 +70,36 @@ def _fraction(campaign: Campaign, done: set[int], chunks: list[_ChunkState]) -> 
     return min(1.0, customers / max(n, 1))
 
 
-def _chunk_states(session: Session, campaign_ids: list[int]) -> dict[int, list[_ChunkState]]:
-    """Return the chunk task states of several campaigns in one query."""
+def _fraction(
+    campaign: Campaign, done: set[int], chunks: list[_ChunkState], aggregate: float
+) -> float:
+    weight = population_weight(campaign.settings)
+    simulated = _simulated(campaign, done, chunks)
+    return min(1.0, (1.0 - weight) * simulated + weight * min(1.0, max(0.0, aggregate)))
+
+
+def _task_states(
+    session: Session, campaign_ids: list[int]
+) -> tuple[dict[int, list[_ChunkState]], dict[int, float]]:
+    """Return the chunk task states and the aggregation's progress of campaigns, in one query."""
     states: dict[int, list[_ChunkState]] = {i: [] for i in campaign_ids}
+    aggregate: dict[int, float] = dict.fromkeys(campaign_ids, 0.0)
     rows = session.execute(
         select(
             CampaignTask.campaign_id,
+            CampaignTask.kind,
             CampaignTask.chunk_index,
             CampaignTask.first_customer,
             CampaignTask.last_customer,
             CampaignTask.progress,
-        ).where(
-            CampaignTask.campaign_id.in_(campaign_ids),
-            CampaignTask.kind == CampaignTaskKind.CHUNK.value,
-        )
+        ).where(CampaignTask.campaign_id.in_(campaign_ids))
     )
-    for cid, index, first, last, progress in rows:
-        states[cid].append(_ChunkState(index, first, last, progress))
-    return states
+    for cid, kind, index, first, last, progress in rows:
+        if kind == CampaignTaskKind.AGGREGATE.value:
+            aggregate[cid] = float(progress or 0.0)
+        else:
+            states[cid].append(_ChunkState(index, first, last, progress))
+    return states, aggregate
 
 
 def _done_chunk_sets(session: Session, campaign_ids: list[int]) -> dict[int, set[int]]:
@@ -76,10 +116,10 @@ def _done_chunk_sets(session: Session, campaign_ids: list[int]) -> dict[int, set
 
 
 def simulated_fraction(session: Session, campaign: Campaign) -> tuple[float, int]:
-    """Return the fraction of the campaign's customers simulated, and its stored chunks."""
+    """Return the campaign's progress (both stages, weighted), and its stored chunks."""
     done = _done_chunk_sets(session, [campaign.id])[campaign.id]
-    chunks = _chunk_states(session, [campaign.id])[campaign.id]
-    return _fraction(campaign, done, chunks), len(done)
+    chunks, aggregate = _task_states(session, [campaign.id])
+    return _fraction(campaign, done, chunks[campaign.id], aggregate[campaign.id]), len(done)
 
 
 def campaign_status(session: Session, campaign_id: int) -> dict[str, Any]:
@@ -89,7 +129,8 @@ def campaign_status(session: Session, campaign_id: int) -> dict[str, Any]:
     -------
     dict
         ``status`` (queued, running, succeeded, failed, cancelled), ``progress`` in [0, 1]
-        (fraction of simulated customers done; 1 once succeeded), ``chunks_done``,
+        (simulations and population stage, weighted by their expected work; 1 once
+        succeeded), ``chunks_done``,
         ``chunks_total``, ``eta_s`` (None unless running with some progress), ``error``,
         ``attempts``, ``cancel_requested`` and the ``created_at``, ``started_at``,
         ``heartbeat_at``, ``finished_at`` timestamps (aware UTC datetimes or None).
@@ -115,11 +156,15 @@ def campaign_statuses(
     """
     unfinished = [c.id for c, job in campaigns if job.status != JobStatus.SUCCEEDED.value]
     done = _done_chunk_sets(session, [c.id for c, _ in campaigns])
-    chunks = _chunk_states(session, unfinished) if unfinished else {}
+    chunks, aggregate = _task_states(session, unfinished) if unfinished else ({}, {})
     out = {}
     for campaign, job in campaigns:
         states = chunks.get(campaign.id)
-        progress = _fraction(campaign, done[campaign.id], states) if states is not None else 1.0
+        progress = (
+            _fraction(campaign, done[campaign.id], states, aggregate[campaign.id])
+            if states is not None
+            else 1.0
+        )
         out[campaign.id] = _status(campaign, job, progress, len(done[campaign.id]))
     return out
 

@@ -11,26 +11,28 @@ import asyncio
 import json
 import time
 from collections.abc import AsyncIterator
-from contextlib import AbstractContextManager
+from dataclasses import dataclass
 from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, Query, Request, Response
+from fastapi import APIRouter, Depends, Query, Request, Response
 from fastapi.responses import StreamingResponse
 from sqlalchemy.orm import Session
 from starlette.concurrency import run_in_threadpool
 
-from roadload_service.api.deps import PageDep, SessionDep, SettingsDep, paginated
+from roadload_service.api.deps import OwnerFilter, SessionDep, SettingsDep
 from roadload_service.api.errors import ProblemError
 from roadload_service.api.text import NulFreeStr
-from roadload_service.auth.deps import IdempotencyDep, Reader, Writer, owned_or_admin
+from roadload_service.auth.contexts import ReaderListing, WriterSubmission
+from roadload_service.auth.deps import Reader, Writer, owned_or_admin
 from roadload_service.auth.streams import guarded, open_stream
-from roadload_service.campaigns import comparisons, plots, results, service
+from roadload_service.campaigns import comparisons, plots, result_files, results, service
 from roadload_service.campaigns.limits import (
     check_profile_size,
     check_submission,
     comparison_slot,
     surveyed_customers,
 )
+from roadload_service.campaigns.models import Comparison
 from roadload_service.campaigns.schemas import (
     CampaignCreate,
     CampaignList,
@@ -44,7 +46,7 @@ from roadload_service.campaigns.schemas import (
 )
 from roadload_service.campaigns.status import campaign_status
 from roadload_service.jobs import service as jobs
-from roadload_service.jobs.http import accepted, service_errors
+from roadload_service.jobs.http import JobRoutes, accepted, add_job_routes, kind_errors
 from roadload_service.jobs.models import JobStatus
 
 router = APIRouter(tags=["campaigns"])
@@ -62,18 +64,10 @@ EVENT_MAX_LIFETIME_S = 3600.0
 """Longest a stream stays open; an EventSource reconnects by itself if the job still runs."""
 
 
-def _service_errors(not_found: int = 404) -> AbstractContextManager[None]:
-    """Map the service's errors to problems (``not_found`` lets body references be 422)."""
-    return service_errors(
-        service.CampaignNotFoundError,
-        service.CampaignInputError,
-        "Invalid campaign input",
-        not_found_status=not_found,
-    )
-
-
-def _location(request: Request, name: str, **params: int) -> str:
-    return str(request.url_for(name, **params).path)
+# ``_service_errors(not_found_status=422)`` where the missing row is named in the body.
+_service_errors = kind_errors(
+    service.CampaignNotFoundError, service.CampaignInputError, "Invalid campaign input"
+)
 
 
 def _out(session: Session, campaign_id: int) -> CampaignOut:
@@ -90,102 +84,61 @@ def _out(session: Session, campaign_id: int) -> CampaignOut:
     response_model=CampaignOut,
     summary="Start a campaign (engineer): inputs, vehicle, seed and any METHOD.md setting.",
 )
-def create_campaign(
-    body: CampaignCreate,
-    principal: Writer,
-    session: SessionDep,
-    settings: SettingsDep,
-    idem: IdempotencyDep,
-    request: Request,
-) -> Response:
+def create_campaign(body: CampaignCreate, sub: WriterSubmission) -> Response:
     """Validate, store and enqueue a campaign; 202 with its status and ``Location``."""
+    session, settings = sub.session, sub.settings
     overrides = body.settings_overrides()
     # The population a campaign naming no virtual_customers simulates: its dataset's survey.
     customers = surveyed_customers(session, body.region, body.region_id, body.dataset_version_id)
-    check_submission(request, session, settings, principal.user.id, overrides, customers)
+    check_submission(sub.request, session, settings, sub.user_id, overrides, customers)
     # A region, version or vehicle named in the body that does not exist is a bad request
-    # body (422), not a missing resource at this URL.
-    with _service_errors(not_found=422):
+    # body (422), not a missing resource at this URL. The body's other fields are the
+    # service's arguments of the same names.
+    with _service_errors(not_found_status=422):
         campaign = service.create_campaign(
             session,
             settings,
-            owner_id=principal.user.id,
-            region=body.region,
-            region_id=body.region_id,
-            dataset_version_id=body.dataset_version_id,
-            vehicle_id=body.vehicle_id,
-            vehicle_overrides=body.vehicle_overrides,
-            seed=body.seed,
+            owner_id=sub.user_id,
             settings_overrides=overrides,
-            chunk_size=body.chunk_size,
-            name=body.name,
+            **body.campaign_fields(),
         )
-    out = _out(session, campaign.id)
-    return accepted(idem, request, out, "get_campaign", campaign_id=campaign.id)
+    return accepted(sub, _out(session, campaign.id), "get_campaign", campaign_id=campaign.id)
 
 
 @router.get("/campaigns", response_model=CampaignList, summary="List campaigns, newest first.")
 def list_campaigns(
-    principal: Reader,
-    session: SessionDep,
-    page: PageDep,
+    listing: ReaderListing,
     status: Annotated[JobStatus | None, Query()] = None,
     region: Annotated[NulFreeStr | None, Query(max_length=64, description="Region name.")] = None,
-    owner: Annotated[int | None, Query(description="Owner's user id.")] = None,
-) -> dict[str, object]:
+    owner: OwnerFilter = None,
+) -> dict[str, Any]:
     """Return a page of campaigns matching the filters."""
+    job_status = status.value if status is not None else None
     with _service_errors():
-        rows, total = results.list_campaigns(
-            session,
-            limit=page.limit,
-            offset=page.offset,
-            status=status.value if status is not None else None,
+        return listing.answer(
+            results.list_campaigns,
+            CampaignOut.model_validate,
+            status=job_status,
             region=region,
             owner_id=owner,
         )
-    return paginated([CampaignOut.model_validate(r) for r in rows], total, page)
 
 
-@router.get(
-    "/campaigns/{campaign_id}",
-    response_model=CampaignOut,
-    summary="A campaign: inputs, status, progress and ETA.",
+add_job_routes(
+    router,
+    JobRoutes(
+        noun="campaign",
+        path="/campaigns/{campaign_id}",
+        out_model=CampaignOut,
+        out=_out,
+        owner_of=lambda session, campaign_id: results.get_campaign(session, campaign_id).owner_id,
+        cancel=service.cancel_campaign,
+        errors=_service_errors,
+        get_summary="A campaign: inputs, status, progress and ETA.",
+        delete=results.delete_campaign,
+        delete_doc="Delete the campaign, its job, chunks and result.",
+    ),
 )
-def get_campaign(campaign_id: int, principal: Reader, session: SessionDep) -> CampaignOut:
-    """Return campaign ``campaign_id``."""
-    return _out(session, campaign_id)
-
-
-@router.delete(
-    "/campaigns/{campaign_id}",
-    status_code=204,
-    summary="Delete a finished campaign and its files (owner or admin; 409 while active).",
-)
-def delete_campaign(
-    campaign_id: int, principal: Writer, session: SessionDep, settings: SettingsDep
-) -> Response:
-    """Delete the campaign, its job, chunks and result."""
-    with _service_errors():
-        campaign = results.get_campaign(session, campaign_id)
-        owned_or_admin(principal, campaign.owner_id)
-        results.delete_campaign(session, settings, campaign_id)
-    return Response(status_code=204)
-
-
-@router.post(
-    "/campaigns/{campaign_id}/cancel",
-    response_model=CampaignOut,
-    summary="Ask a queued or running campaign to stop (owner or admin; 409 when finished).",
-)
-def cancel_campaign(
-    campaign_id: int, principal: Writer, session: SessionDep, settings: SettingsDep
-) -> CampaignOut:
-    """Set the cooperative cancel flag; a campaign no worker started is cancelled at once."""
-    with _service_errors():
-        campaign = results.get_campaign(session, campaign_id)
-        owned_or_admin(principal, campaign.owner_id)
-        service.cancel_campaign(session, settings, campaign_id)
-    return _out(session, campaign_id)
 
 
 @router.post(
@@ -194,32 +147,20 @@ def cancel_campaign(
     response_model=CampaignOut,
     summary="Rerun a campaign with another vehicle: same seed, dataset version and settings.",
 )
-def create_variant(
-    campaign_id: int,
-    body: VariantCreate,
-    principal: Writer,
-    session: SessionDep,
-    settings: SettingsDep,
-    idem: IdempotencyDep,
-    request: Request,
-) -> Response:
+def create_variant(campaign_id: int, body: VariantCreate, sub: WriterSubmission) -> Response:
     """Start a variant (common random numbers: the same roads and speeds)."""
+    session, settings = sub.session, sub.settings
     with _service_errors():
         parent = results.get_campaign(session, campaign_id)
     # A variant simulates as much as its parent, under the limits in force now.
-    check_submission(request, session, settings, principal.user.id, dict(parent.settings))
-    with _service_errors(not_found=422):  # the parent exists: a missing vehicle is the body's
+    check_submission(sub.request, session, settings, sub.user_id, dict(parent.settings))
+    # The parent exists: a missing vehicle is the body's. The body's fields are the
+    # service's arguments of the same names.
+    with _service_errors(not_found_status=422):
         campaign = service.create_variant(
-            session,
-            settings,
-            campaign_id,
-            owner_id=principal.user.id,
-            vehicle_overrides=body.vehicle_overrides,
-            vehicle_id=body.vehicle_id,
-            name=body.name,
+            session, settings, campaign_id, owner_id=sub.user_id, **dict(body)
         )
-    out = _out(session, campaign.id)
-    return accepted(idem, request, out, "get_campaign", campaign_id=campaign.id)
+    return accepted(sub, _out(session, campaign.id), "get_campaign", campaign_id=campaign.id)
 
 
 def _sse(event: str, data: dict[str, Any], event_id: int) -> bytes:
@@ -318,7 +259,7 @@ def get_results(
 ) -> Response:
     """Return the stored document unchanged (its float64 values as written)."""
     with _service_errors():
-        content = results.result_bytes(settings, results.get_campaign(session, campaign_id))
+        content = result_files.result_bytes(settings, results.get_campaign(session, campaign_id))
     return Response(content, media_type="application/json")
 
 
@@ -331,22 +272,6 @@ def _attachment(content: str, filename: str, media_type: str) -> Response:
 
 
 @router.get(
-    "/campaigns/{campaign_id}/results.csv",
-    summary="One row per virtual customer: index, simulated customer, damage per criterion.",
-    responses={200: {"content": {"text/csv": {}}}},
-)
-def get_customers_csv(
-    campaign_id: int, principal: Reader, session: SessionDep, settings: SettingsDep
-) -> Response:
-    """Return the virtual customers as CSV."""
-    with _service_errors():
-        doc = results.result_document(settings, results.get_campaign(session, campaign_id))
-    return _attachment(
-        results.customers_csv(doc), f"campaign{campaign_id}_customers.csv", "text/csv"
-    )
-
-
-@router.get(
     "/campaigns/{campaign_id}/simulations.csv",
     summary="One row per simulated profile: s, situation, S0, θ, speed, damage per criterion.",
     responses={200: {"content": {"text/csv": {}}}},
@@ -356,7 +281,7 @@ def get_simulations_csv(
 ) -> Response:
     """Return the simulated profiles as CSV."""
     with _service_errors():
-        doc = results.result_document(settings, results.get_campaign(session, campaign_id))
+        doc = result_files.result_document(settings, results.get_campaign(session, campaign_id))
     return _attachment(
         results.simulations_csv(doc), f"campaign{campaign_id}_simulations.csv", "text/csv"
     )
@@ -380,7 +305,7 @@ def list_simulations(
 ) -> SimulationList:
     """Return up to ``limit`` profiles with their draws (S0 m³, θ, speed km/h) and damage."""
     with _service_errors():
-        doc = results.result_document(settings, results.get_campaign(session, campaign_id))
+        doc = result_files.result_document(settings, results.get_campaign(session, campaign_id))
         name, total, items = results.rank_simulations(doc, criterion, order, limit)
     return SimulationList.model_validate(
         {"criterion": name, "order": order, "total": total, "items": items}
@@ -454,8 +379,8 @@ def plot_quantile(
     """Return the Plotly figure of the campaign's virtual customers."""
     with _service_errors():
         campaign = results.get_campaign(session, campaign_id)
-        doc = results.result_document(settings, campaign)
-        name = results.check_criterion(doc, criterion)
+        doc = result_files.result_document(settings, campaign)
+        name = result_files.check_criterion(doc, criterion)
         label = comparisons.label(campaign, str(doc["region"]))
     return plots.quantile_figure([(label, doc)], name)
 
@@ -476,9 +401,9 @@ def plot_contributions(
 ) -> dict[str, Any]:
     """Return the Plotly bar chart, one group of bars per criterion."""
     with _service_errors():
-        doc = results.result_document(settings, results.get_campaign(session, campaign_id))
+        doc = result_files.result_document(settings, results.get_campaign(session, campaign_id))
         criteria = (
-            [results.check_criterion(doc, criterion)]
+            [result_files.check_criterion(doc, criterion)]
             if criterion is not None
             else list(doc["settings"]["criteria"])
         )
@@ -499,8 +424,8 @@ def plot_convergence(
 ) -> dict[str, Any]:
     """Return the Plotly figure of the convergence curve."""
     with _service_errors():
-        doc = results.result_document(settings, results.get_campaign(session, campaign_id))
-        name = results.check_criterion(doc, criterion)
+        doc = result_files.result_document(settings, results.get_campaign(session, campaign_id))
+        name = result_files.check_criterion(doc, criterion)
     return plots.convergence_figure(doc, name)
 
 
@@ -511,50 +436,30 @@ def plot_convergence(
     response_model=ComparisonOut,
     summary="Life tables of campaigns against a reference (422 if mileage, β or criteria differ).",
 )
-def create_comparison(
-    body: ComparisonCreate,
-    principal: Writer,
-    session: SessionDep,
-    settings: SettingsDep,
-    idem: IdempotencyDep,
-    request: Request,
-) -> Response:
+def create_comparison(body: ComparisonCreate, sub: WriterSubmission) -> Response:
     """Compare succeeded campaigns and store the result; 409 if one has not succeeded.
 
     Computed here, synchronously: it counts against the user's submission rate and, while
     it computes, as one of their active jobs (429 above either limit).
     """
+    session, settings = sub.session, sub.settings
     with (
-        comparison_slot(request, session, settings, principal.user.id),
-        _service_errors(not_found=422),
+        comparison_slot(sub.request, session, settings, sub.user_id),
+        _service_errors(not_found_status=422),
     ):
-        row = comparisons.create_comparison(
-            session,
-            settings,
-            owner_id=principal.user.id,
-            campaign_ids=body.campaign_ids,
-            reference_campaign_id=body.reference_campaign_id,
-            design_quantile=body.design_quantile,
-            criterion=body.criterion,
-        )
-    location = _location(request, "get_comparison", comparison_id=row.id)
-    return idem.respond(201, ComparisonOut.model_validate(row), location)
+        # The body's fields are the service's arguments of the same names.
+        row = comparisons.create_comparison(session, settings, owner_id=sub.user_id, **dict(body))
+    out = ComparisonOut.model_validate(row)
+    return sub.respond(201, out, "get_comparison", comparison_id=row.id)
 
 
 @router.get(
     "/comparisons", response_model=ComparisonList, summary="List comparisons, newest first."
 )
-def list_comparisons(
-    principal: Reader,
-    session: SessionDep,
-    page: PageDep,
-    owner: Annotated[int | None, Query(description="Owner's user id.")] = None,
-) -> dict[str, object]:
+def list_comparisons(listing: ReaderListing, owner: OwnerFilter = None) -> dict[str, Any]:
     """Return a page of comparisons."""
-    rows, total = comparisons.list_comparisons(
-        session, limit=page.limit, offset=page.offset, owner_id=owner
-    )
-    return paginated([ComparisonOut.model_validate(r) for r in rows], total, page)
+    out = ComparisonOut.model_validate
+    return listing.answer(comparisons.list_comparisons, out, owner_id=owner)
 
 
 @router.get(
@@ -582,19 +487,34 @@ def delete_comparison(comparison_id: int, principal: Writer, session: SessionDep
     return Response(status_code=204)
 
 
+@dataclass(frozen=True)
+class _Compared:
+    """A comparison and its campaigns' curves, as its plots draw them."""
+
+    row: Comparison
+    curves: list[tuple[str, dict[str, Any]]]
+
+
+def _compared(
+    comparison_id: int, principal: Reader, session: SessionDep, settings: SettingsDep
+) -> _Compared:
+    """Read comparison ``comparison_id`` and its curves: the dependency of its plots."""
+    with _service_errors():
+        row = comparisons.get_comparison(session, comparison_id)
+        return _Compared(row, comparisons.comparison_curves(session, settings, row))
+
+
+ComparedDep = Annotated[_Compared, Depends(_compared)]
+
+
 @router.get(
     "/comparisons/{comparison_id}/plots/quantile",
     response_model=Figure,
     summary="Quantile plots of the compared campaigns overlaid (fig. 6).",
 )
-def plot_comparison_quantile(
-    comparison_id: int, principal: Reader, session: SessionDep, settings: SettingsDep
-) -> dict[str, Any]:
+def plot_comparison_quantile(compared: ComparedDep) -> dict[str, Any]:
     """Return one curve per campaign, in the comparison's criterion."""
-    with _service_errors():
-        row = comparisons.get_comparison(session, comparison_id)
-        curves = comparisons.comparison_curves(session, settings, row)
-    return plots.quantile_figure(curves, row.criterion, show_interval=False)
+    return plots.quantile_figure(compared.curves, compared.row.criterion, show_interval=False)
 
 
 @router.get(
@@ -602,13 +522,9 @@ def plot_comparison_quantile(
     response_model=Figure,
     summary="Mean fatigue life against the cumulative proportion of the population (fig. 7).",
 )
-def plot_comparison_life(
-    comparison_id: int, principal: Reader, session: SessionDep, settings: SettingsDep
-) -> dict[str, Any]:
+def plot_comparison_life(compared: ComparedDep) -> dict[str, Any]:
     """Return one life curve per campaign and the target-mileage line."""
-    with _service_errors():
-        row = comparisons.get_comparison(session, comparison_id)
-        curves = comparisons.comparison_curves(session, settings, row)
-        if row.result is None:
-            raise service.CampaignStateError(f"comparison {comparison_id} has no result")
-    return plots.life_figure(row.result, curves)
+    result = compared.row.result
+    if result is None:  # a wrong state, as the service's state errors read (409)
+        raise ProblemError(409, f"comparison {compared.row.id} has no result")
+    return plots.life_figure(result, compared.curves)

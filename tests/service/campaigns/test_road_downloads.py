@@ -10,8 +10,10 @@ drawn in blocks now: a campaign's stored interval equals the one of the whole pl
 from __future__ import annotations
 
 import io
+import shutil
 import tracemalloc
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -132,7 +134,11 @@ def test_a_long_profile_is_streamed_holding_one_chunk_of_text(
     _set_status(app, cid, JobStatus.SUCCEEDED)
     with app.state.sessionmaker() as session:
         campaign = campaign_results.get_campaign(session, cid)
-        campaign.result_path = "campaigns/not-read-by-road-downloads.json"
+        # A road download reads of the result only which random streams drew it: any stored
+        # result will do (a schema-1 one here: the old streams, a road as long as the new).
+        campaign.result_path = "campaigns/some-result.json"
+        fixture = Path(__file__).parents[2] / "core" / "data" / "schema1" / "region_A_seed1.json"
+        shutil.copyfile(fixture, settings.data_dir / campaign.result_path)
         session.commit()
         road = campaign_results.road_file(session, settings, campaign, 1, 3, "csv")
     tracemalloc.start()

@@ -337,7 +337,9 @@ function deleteBlock(ctx, c) {
 }
 
 async function renderResults(el, ctx, c) {
-  const doc = await get(`/campaigns/${c.id}/results`);
+  // The summary: result.json without its per-customer arrays (M of them, up to a million);
+  // the customers are paged below, and downloaded whole through the links.
+  const doc = await get(`/campaigns/${c.id}/summary`);
   const criteria = doc.settings.criteria;
   const q = doc.settings.design_quantile;
   const stem = `campaign-${c.id}`;
@@ -353,6 +355,9 @@ async function renderResults(el, ctx, c) {
       download(`${API}/campaigns/${c.id}/results`, "Result (JSON)", `${stem}.json`),
       download(`${API}/campaigns/${c.id}/results.csv`, "Virtual customers (CSV)", `${stem}-customers.csv`),
       download(`${API}/campaigns/${c.id}/simulations.csv`, "Simulated profiles (CSV)", `${stem}-simulations.csv`),
+      doc.customer_arrays
+        ? download(`${API}/campaigns/${c.id}/result.json.customers.bin`, "Customer arrays (binary, beside the JSON)", `${stem}.json.customers.bin`)
+        : null,
     ),
     table(
       `Population damage quantiles (β = ${doc.settings.basquin_beta}, at ${doc.settings.mileage_km} km)`,
@@ -371,7 +376,66 @@ async function renderResults(el, ctx, c) {
     h("div", { class: "grid" }, criteria.map((cr) => plotBlock(`Quantile plot: ${cr}`, `/campaigns/${c.id}/plots/quantile?criterion=${cr}`, `${stem}-quantile-${cr}`))),
     h("div", { class: "grid" }, plotBlock("Damage share per life situation", `/campaigns/${c.id}/plots/contributions`, `${stem}-contributions`), ...criteria.map((cr) => plotBlock(`Convergence: ${cr}`, `/campaigns/${c.id}/plots/convergence?criterion=${cr}`, `${stem}-convergence-${cr}`))),
     drillDown(c, criteria),
+    customerPages(c, criteria),
     variant,
+  );
+}
+
+const CUSTOMER_PAGE = 20;
+
+function customerPages(c, criteria) {
+  const order = h("select", {}, h("option", { value: "severity" }, "most damaged first"), h("option", { value: "index" }, "by index"));
+  const sel = h("select", {}, criteria.map((cr) => h("option", { value: cr }, cr)));
+  const prev = h("button", { type: "button" }, "Previous");
+  const next = h("button", { type: "button" }, "Next");
+  const out = h("div", { "aria-live": "polite" });
+  const error = h("p", { class: "error", role: "alert" });
+  let offset = 0;
+  const load = async () => {
+    showError(error, null);
+    try {
+      const page = await get(`/campaigns/${c.id}/customers`, { criterion: sel.value, order: order.value, limit: CUSTOMER_PAGE, offset });
+      prev.disabled = page.links.prev === null;
+      next.disabled = page.links.next === null;
+      const first = page.items.length ? page.offset + 1 : 0;
+      put(
+        out,
+        table(
+          `Virtual customers ${first}–${page.offset + page.items.length} of ${page.total}`,
+          ["Customer", "Simulated customer s", ...criteria.map((cr) => `Damage ${cr}`), "Most used situation"],
+          page.items.map((v) => {
+            const [key, share] = Object.entries(v.usage_percent).reduce((a, b) => (b[1] > a[1] ? b : a));
+            return [String(v.customer), String(v.simulated_customer), ...criteria.map((cr) => sci(v.damage[cr])), `${key} (${num(share, 3)} %)`];
+          }),
+        ),
+      );
+    } catch (err) {
+      showError(error, err);
+    }
+  };
+  const restart = () => {
+    offset = 0;
+    load();
+  };
+  sel.addEventListener("change", restart);
+  order.addEventListener("change", restart);
+  prev.addEventListener("click", () => {
+    offset = Math.max(0, offset - CUSTOMER_PAGE);
+    load();
+  });
+  next.addEventListener("click", () => {
+    offset += CUSTOMER_PAGE;
+    load();
+  });
+  load();
+  return h(
+    "section",
+    { id: "customers" },
+    h("h2", {}, "Virtual customers"),
+    h("div", { class: "row" }, field("Order", order).wrap, field("Criterion", sel).wrap),
+    out,
+    h("div", { class: "actions", role: "group", "aria-label": "Customer pages" }, prev, next),
+    error,
   );
 }
 
