@@ -172,11 +172,14 @@ def test_equilibrium_state_is_rest_in_discrete_coordinates() -> None:
     u0 = 0.042
     foh = discretize(CAR, 0.005)
     x_rest = np.array([0.0, 0.0, u0, u0])  # both masses at the road height, springs unloaded
+    # The zero velocities come out of a linear solve with entries of ~1e5 (stiffness / mass):
+    # rounding leaves ~1e-15 m/s (seen 1.2e-15 with one BLAS build), i.e. 1e-13 of u0.
+    atol = 1e-12 * u0
     np.testing.assert_allclose(
-        foh.equilibrium_state(u0), x_rest - foh.state_shift * u0, rtol=1e-10, atol=1e-15
+        foh.equilibrium_state(u0), x_rest - foh.state_shift * u0, rtol=1e-10, atol=atol
     )
     zoh = discretize(CAR, 0.005, hold="zoh")
-    np.testing.assert_allclose(zoh.equilibrium_state(u0), x_rest, rtol=1e-10, atol=1e-15)
+    np.testing.assert_allclose(zoh.equilibrium_state(u0), x_rest, rtol=1e-10, atol=atol)
     np.testing.assert_allclose(foh.dc_gain(), [0, 1, 0, 0], atol=1e-9)
 
 
