@@ -8,7 +8,9 @@ by term and reuses the rainflow stack, so equality is asserted exactly, not to a
 import itertools
 import math
 
+import numba
 import numpy as np
+import numpy.typing as npt
 import pytest
 import scipy.linalg
 from hypothesis import given, settings
@@ -19,6 +21,7 @@ from roadload import (
     OUTPUTS,
     CampaignSettings,
     DiscreteModel,
+    _fused,
     customer_speeds,
     discretize,
     generate_profile,
@@ -29,6 +32,7 @@ from roadload import (
 )
 from roadload._campaign import _situation_road, warm_up_kernels
 from roadload._fused import simulate_damage
+from roadload._rainflow import _BLOCK, _REC_DAMAGE, _finish, _stack_feed
 from roadload._situations import SITUATIONS
 
 DX = 0.05  # m
@@ -146,6 +150,328 @@ def test_generate_profile_dtype_option() -> None:
     for bad in (np.int64, "complex128", "nonsense"):
         with pytest.raises(ValueError, match="dtype"):
             generate_profile(1e-4, 1.0, 400.0, np.random.default_rng(0), dtype=bad)
+
+
+# ------------------------------------------------------------------------------------------------
+# The previous kernel
+# ------------------------------------------------------------------------------------------------
+# The kernel before the split into separate recursion / output / detection / stack loops, kept
+# verbatim (docstrings shortened) so that the new one can be checked against it on inputs the
+# separate path is not run on. Same signature as `_fused._damage_kernel`, so it is swapped in
+# under `simulate_damage`'s own argument preparation.
+
+FloatArray = npt.NDArray[np.float64]
+HeightArray = npt.NDArray[np.float32] | npt.NDArray[np.float64]
+
+
+@numba.njit(cache=True, nogil=True, fastmath=False)
+def _old_turn(
+    v: float, prev: float, cand: float, d_last: float, k: int, out: FloatArray
+) -> tuple[int, float, float]:
+    """One sample through the turning-point detector: ``(k, cand, d_last)``."""
+    d = v - prev
+    out[k] = cand
+    k += 1 if d_last * d < 0.0 else 0
+    moved = d != 0.0
+    return k, (v if moved else cand), (d if moved else d_last)
+
+
+@numba.njit(cache=True, nogil=True, fastmath=False)
+def _old_modal_block(
+    blocks: FloatArray,
+    beta: FloatArray,
+    cm: FloatArray,
+    dm: FloatArray,
+    m: int,
+    u: HeightArray,
+    start: int,
+    stop: int,
+    u_ref: float,
+    y_ref: FloatArray,
+    bound: float,
+    state: FloatArray,
+    det: FloatArray,
+    tps: FloatArray,
+    counts: npt.NDArray[np.int64],
+) -> bool:
+    """Block-diagonal recursion over ``u[start:stop]``, detecting turning points per sample."""
+    a00 = blocks[0, 0, 0]
+    a01 = blocks[0, 0, 1]
+    a10 = blocks[0, 1, 0]
+    a11 = blocks[0, 1, 1]
+    b00 = blocks[1, 0, 0]
+    b01 = blocks[1, 0, 1]
+    b10 = blocks[1, 1, 0]
+    b11 = blocks[1, 1, 1]
+    g0 = beta[0]
+    g1 = beta[1]
+    g2 = beta[2]
+    g3 = beta[3]
+    c00, c01, c02, c03 = cm[0, 0], cm[0, 1], cm[0, 2], cm[0, 3]
+    c10, c11, c12, c13 = cm[1, 0], cm[1, 1], cm[1, 2], cm[1, 3]
+    c20, c21, c22, c23 = cm[2, 0], cm[2, 1], cm[2, 2], cm[2, 3]
+    c30, c31, c32, c33 = cm[3, 0], cm[3, 1], cm[3, 2], cm[3, 3]
+    d0, d1, d2, d3 = dm[0], dm[1], dm[2], dm[3]
+    y0, y1, y2, y3 = y_ref[0], y_ref[1], y_ref[2], y_ref[3]
+    s0 = state[0]
+    s1 = state[1]
+    s2 = state[2]
+    s3 = state[3]
+    p0, q0, l0 = det[0, 0], det[0, 1], det[0, 2]
+    p1, q1, l1 = det[1, 0], det[1, 1], det[1, 2]
+    p2, q2, l2 = det[2, 0], det[2, 1], det[2, 2]
+    p3, q3, l3 = det[3, 0], det[3, 1], det[3, 2]
+    k0 = k1 = k2 = k3 = 0
+    ok = True
+    for k in range(start, stop):
+        uk = u[k] - u_ref  # a float32 height is widened (exactly) before the subtraction
+        # NaN fails the comparison too; one flag, as in _modal_kernel, but with a finite bound
+        ok = ok & (abs(uk) < bound)
+        v = ((c00 * s0 + c01 * s1) + (c02 * s2 + c03 * s3)) + (d0 * uk + y0)
+        k0, q0, l0 = _old_turn(v, p0, q0, l0, k0, tps[0])
+        p0 = v
+        if m > 1:
+            v = ((c10 * s0 + c11 * s1) + (c12 * s2 + c13 * s3)) + (d1 * uk + y1)
+            k1, q1, l1 = _old_turn(v, p1, q1, l1, k1, tps[1])
+            p1 = v
+        if m > 2:
+            v = ((c20 * s0 + c21 * s1) + (c22 * s2 + c23 * s3)) + (d2 * uk + y2)
+            k2, q2, l2 = _old_turn(v, p2, q2, l2, k2, tps[2])
+            p2 = v
+        if m > 3:
+            v = ((c30 * s0 + c31 * s1) + (c32 * s2 + c33 * s3)) + (d3 * uk + y3)
+            k3, q3, l3 = _old_turn(v, p3, q3, l3, k3, tps[3])
+            p3 = v
+        t0 = a00 * s0 + a01 * s1 + g0 * uk
+        t1 = a10 * s0 + a11 * s1 + g1 * uk
+        t2 = b00 * s2 + b01 * s3 + g2 * uk
+        t3 = b10 * s2 + b11 * s3 + g3 * uk
+        s0 = t0
+        s1 = t1
+        s2 = t2
+        s3 = t3
+    state[0] = s0
+    state[1] = s1
+    state[2] = s2
+    state[3] = s3
+    det[0, 0], det[0, 1], det[0, 2] = p0, q0, l0
+    det[1, 0], det[1, 1], det[1, 2] = p1, q1, l1
+    det[2, 0], det[2, 1], det[2, 2] = p2, q2, l2
+    det[3, 0], det[3, 1], det[3, 2] = p3, q3, l3
+    counts[0] = k0
+    counts[1] = k1
+    counts[2] = k2
+    counts[3] = k3
+    return ok
+
+
+@numba.njit(cache=True, nogil=True, fastmath=False)
+def _old_dense_block(
+    phi: FloatArray,
+    gamma: FloatArray,
+    cm: FloatArray,
+    dm: FloatArray,
+    m: int,
+    u: HeightArray,
+    start: int,
+    stop: int,
+    u_ref: float,
+    y_ref: FloatArray,
+    bound: float,
+    state: FloatArray,
+    det: FloatArray,
+    tps: FloatArray,
+    counts: npt.NDArray[np.int64],
+) -> bool:
+    """As `_old_modal_block` with the full Φ."""
+    p00, p01, p02, p03 = phi[0, 0], phi[0, 1], phi[0, 2], phi[0, 3]
+    p10, p11, p12, p13 = phi[1, 0], phi[1, 1], phi[1, 2], phi[1, 3]
+    p20, p21, p22, p23 = phi[2, 0], phi[2, 1], phi[2, 2], phi[2, 3]
+    p30, p31, p32, p33 = phi[3, 0], phi[3, 1], phi[3, 2], phi[3, 3]
+    g0, g1, g2, g3 = gamma[0], gamma[1], gamma[2], gamma[3]
+    c00, c01, c02, c03 = cm[0, 0], cm[0, 1], cm[0, 2], cm[0, 3]
+    c10, c11, c12, c13 = cm[1, 0], cm[1, 1], cm[1, 2], cm[1, 3]
+    c20, c21, c22, c23 = cm[2, 0], cm[2, 1], cm[2, 2], cm[2, 3]
+    c30, c31, c32, c33 = cm[3, 0], cm[3, 1], cm[3, 2], cm[3, 3]
+    d0, d1, d2, d3 = dm[0], dm[1], dm[2], dm[3]
+    y0, y1, y2, y3 = y_ref[0], y_ref[1], y_ref[2], y_ref[3]
+    s0 = state[0]
+    s1 = state[1]
+    s2 = state[2]
+    s3 = state[3]
+    p0, q0, l0 = det[0, 0], det[0, 1], det[0, 2]
+    p1, q1, l1 = det[1, 0], det[1, 1], det[1, 2]
+    p2, q2, l2 = det[2, 0], det[2, 1], det[2, 2]
+    p3, q3, l3 = det[3, 0], det[3, 1], det[3, 2]
+    k0 = k1 = k2 = k3 = 0
+    ok = True
+    for k in range(start, stop):
+        uk = u[k] - u_ref
+        ok = ok & (abs(uk) < bound)
+        v = ((c00 * s0 + c01 * s1) + (c02 * s2 + c03 * s3)) + (d0 * uk + y0)
+        k0, q0, l0 = _old_turn(v, p0, q0, l0, k0, tps[0])
+        p0 = v
+        if m > 1:
+            v = ((c10 * s0 + c11 * s1) + (c12 * s2 + c13 * s3)) + (d1 * uk + y1)
+            k1, q1, l1 = _old_turn(v, p1, q1, l1, k1, tps[1])
+            p1 = v
+        if m > 2:
+            v = ((c20 * s0 + c21 * s1) + (c22 * s2 + c23 * s3)) + (d2 * uk + y2)
+            k2, q2, l2 = _old_turn(v, p2, q2, l2, k2, tps[2])
+            p2 = v
+        if m > 3:
+            v = ((c30 * s0 + c31 * s1) + (c32 * s2 + c33 * s3)) + (d3 * uk + y3)
+            k3, q3, l3 = _old_turn(v, p3, q3, l3, k3, tps[3])
+            p3 = v
+        t0 = (p00 * s0 + p01 * s1) + (p02 * s2 + p03 * s3) + g0 * uk
+        t1 = (p10 * s0 + p11 * s1) + (p12 * s2 + p13 * s3) + g1 * uk
+        t2 = (p20 * s0 + p21 * s1) + (p22 * s2 + p23 * s3) + g2 * uk
+        t3 = (p30 * s0 + p31 * s1) + (p32 * s2 + p33 * s3) + g3 * uk
+        s0 = t0
+        s1 = t1
+        s2 = t2
+        s3 = t3
+    state[0] = s0
+    state[1] = s1
+    state[2] = s2
+    state[3] = s3
+    det[0, 0], det[0, 1], det[0, 2] = p0, q0, l0
+    det[1, 0], det[1, 1], det[1, 2] = p1, q1, l1
+    det[2, 0], det[2, 1], det[2, 2] = p2, q2, l2
+    det[3, 0], det[3, 1], det[3, 2] = p3, q3, l3
+    counts[0] = k0
+    counts[1] = k1
+    counts[2] = k2
+    counts[3] = k3
+    return ok
+
+
+@numba.njit(cache=True, nogil=True, fastmath=False)
+def _old_damage_kernel(
+    modal: bool,
+    blocks: FloatArray,
+    phi: FloatArray,
+    g: FloatArray,
+    cm: FloatArray,
+    dm: FloatArray,
+    m: int,
+    u: HeightArray,
+    u_ref: float,
+    y_ref: FloatArray,
+    bound: float,
+    code: int,
+    beta: float,
+    damage: FloatArray,
+) -> bool:
+    """The previous kernel: recursion and detection in one loop per block of 2048."""
+    n = u.shape[0]
+    state = np.zeros(4)
+    det = np.zeros((4, 3))
+    tps = np.empty((4, _BLOCK))
+    counts = np.zeros(4, dtype=np.int64)
+    stacks = np.empty((m, n + 2))
+    lo = np.zeros(m, dtype=np.int64)
+    hi = np.ones(m, dtype=np.int64)
+    none = np.empty(0)
+    uk0 = u[0] - u_ref
+    for j in range(m):
+        # Output sample 0, evaluated as the loop evaluates it from the zero state.
+        y_first = ((cm[j, 0] * 0.0 + cm[j, 1] * 0.0) + (cm[j, 2] * 0.0 + cm[j, 3] * 0.0)) + (
+            dm[j] * uk0 + y_ref[j]
+        )
+        stacks[j, 0] = y_first  # the first sample is always a turning point
+        det[j, 0] = y_first
+        det[j, 1] = y_first
+        det[j, 2] = 0.0
+        damage[j] = 0.0
+    s = 0
+    while s < n:
+        e = min(n, s + _BLOCK)
+        if modal:
+            ok = _old_modal_block(
+                blocks, g, cm, dm, m, u, s, e, u_ref, y_ref, bound, state, det, tps, counts
+            )
+        else:
+            ok = _old_dense_block(
+                phi, g, cm, dm, m, u, s, e, u_ref, y_ref, bound, state, det, tps, counts
+            )
+        for i in range(4):
+            ok = ok and abs(state[i]) < bound
+        if not ok:
+            return False
+        for j in range(m):
+            lo[j], hi[j], _, damage[j] = _stack_feed(
+                tps[j], counts[j], stacks[j], lo[j], hi[j], _REC_DAMAGE, code, beta,
+                none, none, none, 0, damage[j],
+            )  # fmt: skip
+        s = e
+    for j in range(m):
+        # det[j, 0] is the last output sample: push it and count the residue as half cycles.
+        _, _, _, _, damage[j] = _finish(
+            stacks[j], lo[j], hi[j], det[j, 0], True, _REC_DAMAGE, code, beta,
+            none, none, none, 0, damage[j],
+        )  # fmt: skip
+    return True
+
+
+def old_simulate_damage(
+    model: DiscreteModel, u: np.ndarray, beta: float, outputs: tuple[str, ...]
+) -> np.ndarray:
+    """`simulate_damage` with the previous kernel in place of the current one."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(_fused, "_damage_kernel", _old_damage_kernel)
+        return simulate_damage(model, u, beta, outputs=outputs)
+
+
+def old_kernel_roads() -> list[tuple[str, np.ndarray]]:
+    """Float64 roads: generated profiles, plateaus, block edges and very short signals."""
+    rng = np.random.default_rng(2024)
+    roads = []
+    for seed in range(3):  # 20 000 to 48 000 samples: many blocks of either kernel
+        p = generate_profile(
+            1.1e-4 * (seed + 1),
+            1.0 + 0.2 * seed,
+            1000.0 + 700.0 * seed,
+            np.random.default_rng(seed),
+        )
+        roads.append((f"profile{seed}", np.asarray(p.heights, dtype=np.float64)))
+    base = roads[0][1]
+    # every height repeated 1-4 times: plateaus in u, and in the outputs of the C = 0 models
+    roads.append(("repeated", np.repeat(base[:3000], rng.integers(1, 5, size=3000))))
+    # at rest for more than a block (a plateau in every output), then on the road
+    roads.append(("rest_first", np.concatenate([np.zeros(700), base[:5000]])))
+    # heights on a 1 cm grid: ties between samples and between ranges
+    roads.append(("ties", np.round(rng.standard_normal(4000) * 3.0) * 0.01))
+    for n in (2, 3, 5, 17, 511, 512, 513, 1025, 2047, 2048, 2049):  # short and block edges
+        roads.append((f"n{n}", base[1000 : 1000 + n]))
+    return roads
+
+
+OLD_KERNEL_ROADS = old_kernel_roads()
+
+
+@pytest.mark.parametrize("name_u", OLD_KERNEL_ROADS, ids=[name for name, _ in OLD_KERNEL_ROADS])
+def test_kernel_equals_the_previous_kernel(name_u: tuple[str, np.ndarray]) -> None:
+    """Bit for bit: both kernels do the same arithmetic in the same order (see _fused)."""
+    _, u64 = name_u
+    for dtype in (np.float32, np.float64):
+        u = u64.astype(dtype)
+        for model in (
+            discretize(DEFAULT_VEHICLE.quarter_car("0%"), DX / (50 / 3.6), hold="foh"),
+            discretize(DEFAULT_VEHICLE.quarter_car("100%"), DX / (90 / 3.6), hold="zoh"),
+            DENSE,
+            MODAL_TIES,
+            DENSE_TIES,
+        ):
+            for outputs in (OUTPUTS, ("sprung_acceleration", "unsprung_acceleration")):
+                for beta in (3.0, 6.0, 9.0, 2.7):
+                    got = simulate_damage(model, u, beta, outputs=outputs)
+                    want = old_simulate_damage(model, u, beta, outputs)
+                    np.testing.assert_array_equal(
+                        got, want, err_msg=f"{outputs}, beta={beta}, {u.dtype}"
+                    )
+                    # the comparison is not vacuous: a road moves every output
+                    assert u.size < 3 or np.all(want > 0.0) or np.ptp(u) == 0.0
 
 
 # ------------------------------------------------------------------------------------------------
