@@ -7,11 +7,16 @@ sends, attempt limits, cancellation — is `roadload_service.jobs.kinds`'.
 
 from __future__ import annotations
 
-from sqlalchemy import select
+from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from roadload_service.campaigns.flows import KIND, task_what
-from roadload_service.campaigns.models import Campaign, CampaignTask, CampaignTaskKind
+from roadload_service.campaigns.models import (
+    Campaign,
+    CampaignChunk,
+    CampaignTask,
+    CampaignTaskKind,
+)
 from roadload_service.campaigns.service import done_chunks
 from roadload_service.jobs.kinds import JobKindSpec, Pending, reap_kind, register
 from roadload_service.jobs.models import Job
@@ -36,8 +41,15 @@ def pending(session: Session, job: Job) -> list[Pending]:
     chunks = [
         t for t in tasks if t.kind == CampaignTaskKind.CHUNK.value and t.chunk_index not in done
     ]
-    # Chunks first; the aggregation only once every chunk is stored.
+    # Chunks first; the aggregation only once every chunk is stored, ready since the last was.
     chosen = chunks or [t for t in tasks if t.kind == CampaignTaskKind.AGGREGATE.value]
+    ready_at = None
+    if not chunks:
+        ready_at = session.scalar(
+            select(func.max(CampaignChunk.created_at)).where(
+                CampaignChunk.campaign_id == campaign_id
+            )
+        )
     out = []
     for task in chosen:
         chunk = task.kind == CampaignTaskKind.CHUNK.value
@@ -51,6 +63,7 @@ def pending(session: Session, job: Job) -> list[Pending]:
                     task.kind, task.chunk_index, task.first_customer, task.last_customer
                 ),
                 label=task.kind,
+                ready_at=None if chunk else ready_at,
             )
         )
     return out

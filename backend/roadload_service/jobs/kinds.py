@@ -54,6 +54,11 @@ class Pending:
     """The unit in words, for the error once its attempts are used up."""
     label: str
     """The unit's name for the metrics (``"chunk"``, ``"aggregate"``, ``"run"``)."""
+    ready_at: datetime | None = None
+    """When it became ready to send, if after its job's creation (an aggregation: when the last
+    unit it waits for was stored). Its sender's grace counts from then, so the reaper does not
+    race the unit that completes the set (harmless, the claim is conditional, but it takes the
+    send from the process meant to make it)."""
 
 
 @dataclass(frozen=True)
@@ -129,7 +134,9 @@ def _reap_job(
     now = looked_at
     pending = list(spec.pending(session, job))
     if job.cancel_requested:
-        if not any(is_alive(state_of(p.unit, job), now, stale_after_s) for p in pending):
+        if not any(
+            is_alive(state_of(p.unit, job, p.ready_at), now, stale_after_s) for p in pending
+        ):
             jobs.mark_cancelled(session, job.id)
             return [], spec.cancelled_key
         return [], None
@@ -137,7 +144,7 @@ def _reap_job(
     for item in pending:
         in_broker = None if waiting is None else item.unit.celery_task_id in waiting
         action = decide(
-            state_of(item.unit, job),
+            state_of(item.unit, job, item.ready_at),
             now=now,
             in_broker=in_broker,
             max_attempts=job.max_attempts,
@@ -149,7 +156,7 @@ def _reap_job(
         if action is Action.SEND:
             task_id = claim(session, spec.model, item.unit, now)
             if task_id is not None:
-                reason = resend_reason(state_of(item.unit, job))
+                reason = resend_reason(state_of(item.unit, job, item.ready_at))
                 send = Send(item.unit.id, item.task, item.args, task_id)
                 sends.append(_Claimed(send, item.sent_key, item.label, reason))
     return sends, None

@@ -61,11 +61,14 @@ def new_task_id() -> str:
     return str(uuid.uuid4())
 
 
-def state_of(unit: UnitMixin, job: Job) -> UnitState:
-    """Return what the liveness decision reads of ``unit``."""
-    return UnitState(
-        unit.sent_at, unit.started_at, unit.heartbeat_at, unit.attempts, job.created_at
-    )
+def state_of(unit: UnitMixin, job: Job, ready_at: datetime | None = None) -> UnitState:
+    """Return what the liveness decision reads of ``unit``.
+
+    Its creation time is its job's, or ``ready_at`` when it became ready to send later (an
+    aggregation, once every chunk is stored): the grace of a unit never sent counts from there.
+    """
+    created = job.created_at if ready_at is None else max(job.created_at, ready_at)
+    return UnitState(unit.sent_at, unit.started_at, unit.heartbeat_at, unit.attempts, created)
 
 
 # -- sending ------------------------------------------------------------------------------------
