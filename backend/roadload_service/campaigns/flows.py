@@ -382,7 +382,7 @@ def _build_and_save(
         SimulationBlock.concatenate(blocks),
         vehicle_overrides=overrides,
         provenance={"campaign_id": campaign_id, "chunks": len(rows), "runner": "celery"},
-        population_progress=lambda _stage, done, total: reporter.set_fraction(done / total),
+        population_progress=lambda _stage, done, total: reporter.report(done / total),
     )
     result.provenance["timing_s"] = {"population": round(time.perf_counter() - t0, 3)}
     relpath = result_relpath(campaign_id)

@@ -84,6 +84,17 @@ class Reporter:
         """Set the fraction done (clipped to [0, 1])."""
         self.fraction = min(1.0, max(0.0, fraction))
 
+    def report(self, fraction: float, *, every_s: float = 1.0) -> None:
+        """Set the fraction done and write it if ``every_s`` passed since the last beat.
+
+        For work that advances in a few long steps (a campaign's population stage: seconds
+        each at a million customers), where waiting for the next beat of the interval would
+        show the bar frozen and then done.
+        """
+        self.set_fraction(fraction)
+        if time.monotonic() - self._last_beat >= min(every_s, self.interval_s):
+            self.beat()
+
     def beat(self) -> None:
         """Write the unit's progress and heartbeat and the job's heartbeat; read the cancel flag."""
         self._last_beat = time.monotonic()

@@ -18,6 +18,7 @@ from sqlalchemy import Engine, event
 import roadload
 from roadload_service.campaigns import flows
 from roadload_service.campaigns.schemas import CAMPAIGN_SETTING_NAMES
+from roadload_service.campaigns.status import population_weight
 from roadload_service.settings import Settings
 from tests.service.api.conftest import Actor, StrictClient, assert_problem
 from tests.service.campaigns.conftest import SMALL
@@ -244,7 +245,8 @@ def test_list_items_equal_single_reads_in_a_bounded_number_of_queries(
 ) -> None:
     factory = app.state.sessionmaker
     done = run_campaign(client, engineer, run_inline)
-    partial = create(client, engineer)  # one of its two chunks stored: progress 0.5
+    # One of its two chunks stored: half the simulations, none of the population stage yet.
+    partial = create(client, engineer)
     flows.run_chunk(factory, settings, partial["id"], 0)
     queued = [create(client, engineer) for _ in range(3)]
     ids = [c["id"] for c in (*reversed(queued), partial, done)]
@@ -275,7 +277,9 @@ def test_list_items_equal_single_reads_in_a_bounded_number_of_queries(
         single = client.get(f"{API}/campaigns/{item['id']}", headers=viewer.headers).json()
         assert item == {**single, "eta_s": item["eta_s"]}
     by_id = {c["id"]: c for c in items}
-    assert by_id[partial["id"]]["progress"] == 0.5 and by_id[done["id"]]["progress"] == 1.0
+    half = (1.0 - population_weight(partial["settings"])) * 0.5
+    assert by_id[partial["id"]]["progress"] == pytest.approx(half)
+    assert by_id[done["id"]]["progress"] == 1.0
     # The page costs the same few queries for 1 campaign as for 5 (plus authentication).
     listing(1)
     assert many == len(statements) <= 10, statements
