@@ -297,6 +297,21 @@ def test_results_drill_down_and_downloads(session: Session, server: Server) -> N
         page.get_by_role("button", name="Download PNG").first.click()
     assert png_download.value.suggested_filename.endswith(".png")
     assert open(png_download.value.path(), "rb").read(8) == b"\x89PNG\r\n\x1a\n"
+    # The virtual customers, a page at a time from /customers (never the whole population),
+    # most severe first as the table opens.
+    customers = page.locator("#customers")
+    customers.locator("tbody tr").first.wait_for()
+    url = f"/api/v1/campaigns/{STATE['A']}/customers"
+    with server.admin_client() as http:
+        top = http.get(url, params={"limit": 1, "order": "severity"}).json()
+        next_top = http.get(url, params={"limit": 1, "offset": 20, "order": "severity"}).json()
+    first_cell = "() => document.querySelector('#customers tbody tr :is(th, td)').innerText"
+    assert page.evaluate(first_cell) == str(top["items"][0]["customer"])
+    assert f"of {top['total']}" in customers.inner_text()
+    assert top["total"] > 20  # the dashboard's page is 20 customers: there is a next one
+    customers.get_by_role("button", name="Next").click()
+    expected = str(next_top["items"][0]["customer"])
+    page.wait_for_function(f"() => ({first_cell})() === {expected!r}")
     screenshot(page, "campaign-results")
     session.check()
 
@@ -515,8 +530,9 @@ def test_admin_pages_and_a_viewer_without_write_controls(session: Session, serve
     sign_in(viewer, *VIEWER)
     links = viewer.get_by_role("navigation", name="Main").get_by_role("link").all_inner_texts()
     assert "Admin" not in links
-    # The only buttons a viewer gets read: plot downloads and the version diff.
-    reading = {"Download PNG", "Show differences"}
+    # The only buttons a viewer gets read: plot downloads, the version diff and the pages of
+    # the virtual-customers table.
+    reading = {"Download PNG", "Show differences", "Previous", "Next"}
     pages = ["#/campaigns", "#/compare", "#/regions/1", "#/vehicles", "#/measurements"]
     if "A" in STATE:
         pages += [f"#/campaigns/{STATE['A']}"]

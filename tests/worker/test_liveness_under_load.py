@@ -39,9 +39,11 @@ pytestmark = pytest.mark.slow
 STALE_S = 3.0
 INTERVAL_S = 0.5
 REAPER = {"ROADLOAD_REAPER_INTERVAL_S": str(INTERVAL_S), "ROADLOAD_REAPER_STALE_S": str(STALE_S)}
-# The load: chunks of 20 customers, 15 profiles of 45 km each (about 20 s a chunk).
+# The load: two chunks of 60 customers, 15 profiles of 45 km each: about 25 s a chunk at about
+# 0.55 ms of a core per simulated km, well beyond the 9 s (three stale intervals) the tests
+# need the workers busy. (At 20 customers a chunk the faster kernels finished it in 8 s.)
 BUSY: dict[str, Any] = {
-    "simulations_per_situation": 40,
+    "simulations_per_situation": 120,
     "profile_length_km": 45.0,
     "virtual_customers": 200,
     "bootstrap_replicates": 50,
@@ -112,7 +114,7 @@ def busy(
     """A worker (two pool processes, the reaper every 0.5 s) kept busy by a long campaign."""
     settings = setup.with_broker(f"load-{uuid.uuid4().hex[:6]}")
     worker = start_worker(settings, concurrency=2, **REAPER)
-    load = create(setup, settings, BUSY, chunk_size=20)  # two chunks: both processes busy
+    load = create(setup, settings, BUSY, chunk_size=60)  # two chunks: both processes busy
     wait_for(setup, load.id, lambda s: s["status"] == "running", timeout_s=30)
     yield settings, worker, load
     cancel(setup, settings, load.id)
