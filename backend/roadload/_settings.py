@@ -187,9 +187,9 @@ class CampaignSettings:
     section_length_m : float
         Length of a stationary section, m.
     theta_min : float
-        Draws of θ below it are redrawn.
+        θ is drawn from its normal truncated below at it (by inversion).
     speed_min_kmh : float
-        Speed vectors with a component below it are redrawn, km/h.
+        Each mean speed is drawn from its normal truncated below at it (by inversion), km/h.
     usage_model : {"dirichlet", "survey"} or None
         How each virtual customer's usage is drawn; None: ``survey`` when the dataset has
         individual rows, else ``dirichlet``.
@@ -253,12 +253,12 @@ class CampaignSettings:
         ),
     )
     theta_min: float = field(
-        default=0.2, metadata=_info("draws of theta below it are redrawn", "float", gt=0)
+        default=0.2, metadata=_info("theta is drawn truncated below at it", "float", gt=0)
     )
     speed_min_kmh: float = field(
         default=5.0,
         metadata=_info(
-            "speed vectors with a component below it are redrawn", "float", unit="km/h", gt=0
+            "mean speeds are drawn truncated below at it", "float", unit="km/h", gt=0
         ),
     )
     usage_model: str | None = field(

@@ -252,6 +252,14 @@ async def campaign_events(
 @router.get(
     "/campaigns/{campaign_id}/results",
     summary="The campaign's result.json, as `roadload campaign run` writes it (409 until done).",
+    description=(
+        "Result schema 2 (`schema_version` 2, `random_streams` 2): every schema-1 member keeps "
+        "its meaning. Above 100 000 virtual customers the per-customer members (`customers`, "
+        "`customer_simulation`, `customer_assignment`, `customer_usage_percent`) are not inline "
+        "but in a binary sidecar, described by `customer_arrays` and served by "
+        "`GET /campaigns/{id}/result.json.customers.bin`; `/summary` and `/customers` read "
+        "them for you. Results stored by the previous release (schema 1) are served as stored."
+    ),
     responses={200: {"content": {"application/json": {}}}},
 )
 def get_results(
