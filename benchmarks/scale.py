@@ -5,7 +5,9 @@ timed as a whole under ``/usr/bin/time``: wall time and the peak resident memory
 largest process of the run (GNU time reports the largest of the command's process tree: the
 CLI and its worker processes). The previous release (default: commit edd8a49, the last of
 result schema 1) is extracted with ``git archive`` into a temporary directory and run from
-there with ``PYTHONPATH``, in the same session, so both columns saw the same machine state.
+there with ``PYTHONPATH``, in the same session, so both columns saw the same machine state;
+each release runs a tiny campaign first, which compiles its numba kernels into their on-disk
+cache, so that no row pays a compilation.
 
 The old release takes about 6 minutes and 11 GB at M = 1 000 000: it is only run for that row
 with ``--previous-at-million``. Not run by CI; nothing here asserts a time.
@@ -95,6 +97,11 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="roadload-scale-") as tmp:
         work = Path(tmp)
         previous = extract_release(args.baseline, work)
+        # Each release compiles its numba kernels on its first run (cached on disk after):
+        # a tiny campaign per release first, so no row pays a compilation.
+        tiny = ["--region", "A", "--simulations-per-situation", "2", "--profile-length-km", "0.4"]
+        for path in (None, previous):
+            run_cli([*tiny, *workers, "--virtual-customers", "20"], path, work / "warm.json")
         header = f"{'run':<22} {'wall s':>8} {'RSS MB':>8} | {'previous s':>10} {'MB':>8} | "
         print(header + f"{'speed-up':>8} {'memory':>7}  goal")
         for name, cli_args, with_previous in rows:
