@@ -257,9 +257,7 @@ class CampaignSettings:
     )
     speed_min_kmh: float = field(
         default=5.0,
-        metadata=_info(
-            "mean speeds are drawn truncated below at it", "float", unit="km/h", gt=0
-        ),
+        metadata=_info("mean speeds are drawn truncated below at it", "float", unit="km/h", gt=0),
     )
     usage_model: str | None = field(
         default=None,
