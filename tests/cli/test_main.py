@@ -278,6 +278,7 @@ def test_road_generate_and_identify(tmp_path: Path, capsys) -> None:
     )
 
 
+@pytest.mark.slow  # seconds of one test: the full suite runs it, the quick loop not
 def test_console_script_end_to_end(tmp_path: Path) -> None:
     exe = shutil.which("roadload")
     assert exe, "the roadload console script is not installed"

@@ -322,6 +322,7 @@ def test_only_one_profile_is_alive_at_a_time() -> None:
     assert peak < 3e6, f"peak {peak / 1e6:.2f} MB"
 
 
+@pytest.mark.slow  # seconds of one test: the full suite runs it, the quick loop not
 def test_paper_findings_are_reproduced() -> None:
     """Region B is markedly more severe than A, and the stiffer tyre shortens life (paper §4).
 

@@ -141,6 +141,7 @@ def test_round_trip_three_sensors_filter_s0_within_15_percent() -> None:
     assert worst <= 0.15, report
 
 
+@pytest.mark.slow  # seconds of one test: the full suite runs it, the quick loop not
 def test_round_trip_four_sensors_filter_s0_within_10_percent() -> None:
     """With sprung displacement as a fourth channel, default filter: ±10 % (the acceptance line).
 

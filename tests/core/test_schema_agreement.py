@@ -24,6 +24,9 @@ import pytest
 
 import roadload
 
+# Three campaigns (about 2 s): the full suite runs them, the quick loop does not.
+pytestmark = pytest.mark.slow
+
 FIXTURES = Path(__file__).resolve().parent / "data" / "schema1"
 SEEDS = (1, 2, 3)
 

@@ -180,6 +180,7 @@ def test_a_stream_ends_when_its_session_is_reset_or_its_user_disabled(
     assert "disabled" in _ended_by(served, campaign["id"], key, disable)["detail"]
 
 
+@pytest.mark.slow  # seconds of one test: the full suite runs it, the quick loop not
 def test_a_stream_ends_when_its_key_is_revoked_or_its_token_expires(
     served: str, client: StrictClient, settings: Settings, engineer: Actor
 ) -> None:

@@ -124,6 +124,7 @@ def test_roads_longer_than_the_profile_limit_are_422_before_any_work(
         assert problem["setting"] == "ROADLOAD_MAX_PROFILE_SAMPLES"
 
 
+@pytest.mark.slow  # seconds of one test: the full suite runs it, the quick loop not
 def test_a_long_profile_is_streamed_holding_one_chunk_of_text(
     app: FastAPI, settings: Settings, engineer: Actor
 ) -> None:
