@@ -2,6 +2,8 @@
 
 Outside the code a dataset uses the keys and units of the packaged ``reference_campaign.json``:
 S0 in m³, θ dimensionless, speed in km/h, usage in percent of mileage, payloads "0%", "50%", "100%".
+A road type's S0 mean must lie within `S0_MEAN_BOUNDS_M3` and its std be at most
+`S0_STD_MAX_RATIO` times the mean, which catches a table value typed without its 10⁻⁶.
 """
 
 from __future__ import annotations
@@ -17,10 +19,29 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from roadload._road import ISO_CLASS_BOUNDS
 from roadload._situations import N_SITUATIONS, PAYLOADS, ROAD_TYPES, SITUATIONS
 
 USAGE_TOLERANCE_PERCENT = 0.1
 """How far the usage table may sum away from 100 % (the paper's table is rounded to 0.1 %)."""
+
+# ISO 8608 leaves class H open above. Every class spans a factor 4 and the standard's geometric
+# mean of H (262 144e-6 m³) sits at the log-centre of [lower, 4 · lower), so 4 · lower is the
+# upper bound of H those figures imply; the product is exact (a power of two times the core's
+# bound). The floor is not an ISO figure: 1e-8 m³ is 1/1600 of class A's geometric mean, far
+# smoother than any road, where a table value multiplied by 1e-6 twice would land.
+S0_MEAN_BOUNDS_M3: tuple[float, float] = (1e-8, 4.0 * ISO_CLASS_BOUNDS["H"][0])
+"""(lowest, highest) accepted mean S0 of a road type, m³: 1e-8 to class H's upper bound."""
+
+S0_STD_MAX_RATIO = 3.0
+"""Largest accepted S0_std / S0_mean of a road type.
+
+The campaign draws S0 from N(mean, std²) truncated at 0: at std = 3 · mean the truncation
+removes 37 % of that normal and the draws average 2.8 × the table's mean. A wider spread is
+more likely a unit slip (the std in 10⁻⁶ m³ against a mean in m³) than a surveyed road.
+"""
+
+_MICRO = 1e-6  # the tables give S0 in 10⁻⁶ m³; messages quote both units
 
 _STAT_KEYS = ("S0_mean", "S0_std", "theta_mean", "theta_std", "speed_mean", "speed_std")
 
@@ -108,6 +129,7 @@ class RegionDataset:
             wrong = [k for k in ("S0_std", "theta_std", "speed_std") if values[k] < 0]
             if wrong:
                 raise DatasetError(f"{where}: {', '.join(wrong)} must be >= 0")
+            _check_s0(where, st.s0_mean, st.s0_std)
         unknown = [r for r in self.usage_percent if r not in ROAD_TYPES]
         if unknown:
             raise DatasetError(
@@ -182,7 +204,8 @@ class RegionDataset:
         Raises
         ------
         DatasetError
-            When a key is missing or a value is not a number.
+            When a key is missing, a value is not a number, or the dataset is inconsistent
+            (the checks of the class, e.g. an S0 mean outside `S0_MEAN_BOUNDS_M3`).
         """
         try:
             road_types = {}
@@ -222,6 +245,39 @@ class RegionDataset:
             surveyed_customers=surveyed,
             survey_rows=survey,
             source=source,
+        )
+
+
+def _check_s0(where: str, mean: float, std: float) -> None:
+    """Refuse an S0 mean outside `S0_MEAN_BOUNDS_M3` or an std above `S0_STD_MAX_RATIO` · mean.
+
+    Parameters
+    ----------
+    where : str
+        Region and road type, the start of the message.
+    mean, std : float
+        S0_mean and S0_std, m³; finite, mean > 0 and std >= 0 (checked before).
+
+    Raises
+    ------
+    DatasetError
+        Naming the value in m³ and in 10⁻⁶ m³ and the bounds in both units.
+    """
+    low, high = S0_MEAN_BOUNDS_M3
+    if not low <= mean <= high:
+        # Above the range is nearly always a table value typed without its factor 1e-6.
+        hint = (
+            "; S0 is in m³, a table value in 10⁻⁶ m³ needs the factor 1e-6" if mean > high else ""
+        )
+        raise DatasetError(
+            f"{where}: S0_mean {mean:.10g} m³ ({mean / _MICRO:.10g}·10⁻⁶ m³) is outside the "
+            f"ISO 8608 bounds {low:g} to {high:g} m³ ({low / _MICRO:g} to {high / _MICRO:g}"
+            f"·10⁻⁶ m³, the upper one class H's){hint}"
+        )
+    if std > S0_STD_MAX_RATIO * mean:
+        raise DatasetError(
+            f"{where}: S0_std {std:.10g} m³ ({std / _MICRO:.10g}·10⁻⁶ m³) is more than "
+            f"{S0_STD_MAX_RATIO:g} × S0_mean {mean:.10g} m³ ({mean / _MICRO:.10g}·10⁻⁶ m³)"
         )
 
 

@@ -1,10 +1,19 @@
 import json
+import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 
-from roadload._datasets import DatasetError, RegionDataset, reference_region
+from roadload._datasets import (
+    S0_MEAN_BOUNDS_M3,
+    S0_STD_MAX_RATIO,
+    DatasetError,
+    RegionDataset,
+    reference_region,
+)
+from roadload._road import ISO_CLASS_BOUNDS, ISO_CLASS_GEOMETRIC_MEAN, iso8608_class
 from roadload._situations import SITUATIONS
 
 SHARED = Path(__file__).resolve().parents[3] / "shared" / "data" / "reference_campaign.json"
@@ -85,3 +94,80 @@ def test_survey_rows_are_checked() -> None:
 def test_unknown_region() -> None:
     with pytest.raises(DatasetError, match="unknown region 'C'"):
         reference_region("C")
+
+
+def test_s0_bounds_come_from_the_iso_classes() -> None:
+    low, high = S0_MEAN_BOUNDS_M3
+    assert low == 1e-8
+    assert high == 524288e-6  # 4 × the lower bound of class H, exact
+    # Class H closed like the others: its geometric mean is the log-centre of [lower, high].
+    assert math.sqrt(ISO_CLASS_BOUNDS["H"][0] * high) == pytest.approx(
+        ISO_CLASS_GEOMETRIC_MEAN["H"],
+        rel=1e-15,  # a square root and a product: a few ulp
+    )
+    assert iso8608_class(math.nextafter(high, 0.0)) == "H"
+
+
+def _with_s0(mean: float, std: float | None = None, road: str = "city") -> dict[str, Any]:
+    doc = _doc()
+    doc["road_types"][road]["S0_mean"] = mean
+    if std is not None:
+        doc["road_types"][road]["S0_std"] = std
+    return doc
+
+
+@pytest.mark.parametrize("mean", [S0_MEAN_BOUNDS_M3[0], S0_MEAN_BOUNDS_M3[1]])
+def test_s0_mean_on_the_bounds_is_accepted(mean: float) -> None:
+    dataset = RegionDataset.from_dict("A", _with_s0(mean, std=0.0, road="country"))
+    assert dataset.road_types["country"].s0_mean == mean
+
+
+@pytest.mark.parametrize(
+    "mean",
+    [
+        math.nextafter(S0_MEAN_BOUNDS_M3[0], 0.0),
+        math.nextafter(S0_MEAN_BOUNDS_M3[1], math.inf),
+    ],
+)
+def test_s0_mean_just_outside_the_bounds_is_refused(mean: float) -> None:
+    with pytest.raises(DatasetError, match=r"road_types\.country: S0_mean .* is outside"):
+        RegionDataset.from_dict("A", _with_s0(mean, std=0.0, road="country"))
+
+
+def test_s0_mean_typed_without_its_factor_1e6_is_refused() -> None:
+    # Table 2 gives city S0 = 114.38·10⁻⁶ m³; here it was typed as 114.38 m³.
+    with pytest.raises(DatasetError) as info:
+        RegionDataset.from_dict("A", _with_s0(114.38))
+    message = str(info.value)
+    assert message.startswith("region A, road_types.city: S0_mean 114.38 m³ ")
+    assert "(114380000·10⁻⁶ m³)" in message
+    assert "ISO 8608 bounds 1e-08 to 0.524288 m³ (0.01 to 524288·10⁻⁶ m³" in message
+    assert "needs the factor 1e-6" in message
+    assert "\n" not in message
+
+
+def test_s0_std_above_three_means_is_refused() -> None:
+    mean = 114.38e-6
+    assert S0_STD_MAX_RATIO == 3.0
+    # exactly 3 × the mean is allowed ...
+    ok = RegionDataset.from_dict("A", _with_s0(mean, std=3.0 * mean))
+    assert ok.road_types["city"].s0_std == 3.0 * mean
+    # ... one ulp more is not, and a std typed in 10⁻⁶ m³ against a mean in m³ neither.
+    for std in (math.nextafter(3.0 * mean, math.inf), 44.98):
+        with pytest.raises(DatasetError) as info:
+            RegionDataset.from_dict("A", _with_s0(mean, std=std))
+        message = str(info.value)
+        assert message.startswith(f"region A, road_types.city: S0_std {std:.10g} m³ ")
+        assert message.endswith("is more than 3 × S0_mean 0.00011438 m³ (114.38·10⁻⁶ m³)")
+
+
+def test_reference_regions_pass_the_s0_checks() -> None:
+    # The paper's tables, well inside: every S0 mean in classes A to D, and the widest
+    # spread (region B off-road, std 1.29 × mean) far from the limit of 3.
+    ratios = {}
+    for name in ("A", "B"):
+        for road, st in reference_region(name).road_types.items():
+            assert iso8608_class(st.s0_mean) in "ABCD", (name, road)
+            ratios[name, road] = st.s0_std / st.s0_mean
+    assert max(ratios, key=ratios.__getitem__) == ("B", "off_road")
+    assert max(ratios.values()) < 1.3

@@ -115,6 +115,56 @@ def test_bad_dataset_is_422_and_nothing_is_stored(
     assert any(e["loc"] == "body.reason" for e in errors["errors"])
 
 
+def test_s0_outside_the_iso_bounds_is_422_on_every_route_and_nothing_is_stored(
+    client: StrictClient, engine: Engine, admin: Actor
+) -> None:
+    region = _make_region(client, admin)
+    url = f"{BASE}/{region['id']}/versions"
+    before = _version_count(engine)
+    typo = _dataset()
+    typo["road_types"]["city"]["S0_mean"] = 114.38  # Table 2's 114.38·10⁻⁶ m³ without its 10⁻⁶
+    bounds = "is outside the ISO 8608 bounds 1e-08 to 0.524288 m³ (0.01 to 524288·10⁻⁶ m³"
+    wide = _dataset()
+    wide["road_types"]["country"]["S0_std"] = 39.54  # the std in 10⁻⁶ m³, the mean in m³
+    spread = "road_types.country: S0_std 39.54 m³ (39540000·10⁻⁶ m³) is more than 3 × S0_mean"
+    csv_text = client.get(f"{url}/1/export?format=csv", headers=admin.headers).text
+    assert "city,0.00011438," in csv_text
+    attempts = [
+        (client.post(url, json={"reason": "typo", "dataset": typo}, headers=admin.headers), bounds),
+        (client.post(url, json={"reason": "typo", "dataset": wide}, headers=admin.headers), spread),
+        (
+            client.post(f"{url}/import?reason=typo", json={"dataset": typo}, headers=admin.headers),
+            bounds,
+        ),
+        (
+            client.post(
+                f"{url}/import?format=csv&reason=typo",
+                content=csv_text.replace("city,0.00011438,", "city,114.38,"),
+                headers={**admin.headers, "Content-Type": "text/csv"},
+            ),
+            bounds,
+        ),
+        (
+            client.post(
+                BASE,
+                json={"name": f"R-{uuid.uuid4().hex[:8]}", "dataset": typo},
+                headers=admin.headers,
+            ),
+            bounds,
+        ),
+    ]
+    for response, detail in attempts:
+        body = assert_problem(response, 422, detail)
+        assert body["title"] == "Invalid dataset"
+        assert body["detail"].startswith("region ")
+    assert (
+        "road_types.city: S0_mean 114.38 m³ (114380000·10⁻⁶ m³)" in attempts[0][0].json()["detail"]
+    )
+    assert _version_count(engine) == before
+    listing = client.get(url, headers=admin.headers).json()
+    assert [v["number"] for v in listing["items"]] == [1]
+
+
 def test_duplicate_region_is_409(client: StrictClient, admin: Actor) -> None:
     region = _make_region(client, admin)
     response = client.post(

@@ -115,6 +115,36 @@ def test_bad_usage_is_rejected_and_nothing_stored(
     assert not (tmp_path / "surveys").exists()
 
 
+@pytest.mark.parametrize(
+    ("stat", "value", "message"),
+    [
+        # Table 2's 114.38·10⁻⁶ m³ typed without its 10⁻⁶.
+        ("S0_mean", 114.38, r"road_types\.city: S0_mean 114\.38 m³ .* outside the ISO 8608 bounds"),
+        ("S0_std", 44.98, r"road_types\.city: S0_std 44\.98 m³ .* more than 3 × S0_mean"),
+    ],
+)
+def test_s0_outside_the_iso_bounds_is_rejected_and_nothing_stored(
+    session: Session, region: str, tmp_path: Path, stat: str, value: float, message: str
+) -> None:
+    _new(session, region, _data(), tmp_path)
+    data = _data()
+    data["road_types"]["city"][stat] = value
+    data["survey_rows"] = _survey(4)
+
+    def counts() -> tuple[int | None, ...]:
+        return tuple(
+            session.scalar(select(func.count()).select_from(m))
+            for m in (DatasetVersion, RoadTypeStatsRow, UsageRow, AuditEntry)
+        )
+
+    before = counts()
+    with pytest.raises(DatasetError, match=message):
+        _new(session, region, data, tmp_path)
+    assert counts() == before
+    assert get_version(session, region).number == 1
+    assert not (tmp_path / "surveys").exists()
+
+
 def test_blank_reason_is_rejected(session: Session, region: str, tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="reason"):
         create_dataset_version(
