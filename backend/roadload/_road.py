@@ -32,6 +32,7 @@ __all__ = [
     "ISO_CLASS_GEOMETRIC_MEAN",
     "N0_PER_M",
     "RoadProfile",
+    "envelope_response",
     "generate_profile",
     "iso8608_class",
     "iso8608_psd",
@@ -233,8 +234,13 @@ def _unit_amplitude(
     band_per_m: tuple[float, float],
     waviness: float,
     single: bool,
+    envelope_m: float = 0.0,
 ) -> npt.NDArray[np.floating]:
     """Filter amplitude ``|H(n_k)|`` for S0 = 1 m³ on the rFFT grid, zero outside the band.
+
+    With ``envelope_m > 0`` the amplitude is multiplied, in float64 before any rounding to
+    float32, by the tyre-enveloping response `envelope_response` on the same grid; with 0 no
+    multiply is made at all, so the amplitude is bit-identical to a point contact's.
 
     Cached because a campaign generates hundreds of profiles with the same grid; the array is
     made read-only so that a cached value can never be altered by a caller.
@@ -247,8 +253,73 @@ def _unit_amplitude(
     amp[inside] = np.sqrt(
         iso8608_psd(freq[inside], 1.0, waviness=waviness) / (2.0 * spatial_step_m)
     )
+    if envelope_m > 0.0:
+        amp *= envelope_response(freq, envelope_m)
     out = amp.astype(np.float32) if single else amp
     out.flags.writeable = False
+    return out
+
+
+def _check_envelope(envelope_m: float) -> float:
+    """Return ``envelope_m`` as a float or raise ValueError unless it is finite and >= 0."""
+    try:
+        value = float(envelope_m)
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"envelope_m (tyre contact length, m) must be a number, got {envelope_m!r}"
+        ) from None
+    if not math.isfinite(value) or value < 0.0:
+        raise ValueError(
+            f"envelope_m (tyre contact length, m) must be finite and >= 0 "
+            f"(0 = point contact), got {envelope_m!r}"
+        )
+    return value
+
+
+def envelope_response(n_per_m: npt.ArrayLike, envelope_m: float) -> FloatArray:
+    """Return the frequency response of the tyre-enveloping filter of contact length ``l``.
+
+    The effective road under the tyre is the road averaged over the contact length with a
+    triangular weight (the contact pressure rises linearly from the leading edge to the centre
+    and falls to the trailing edge). That kernel is a boxcar of length ``l/2`` convolved with
+    itself, hence
+
+    ``H(n) = [sin(π n l / 2) / (π n l / 2)]²``,
+
+    real, even in ``n`` and never negative: no wavelength has its sign flipped, unlike the
+    ``sinc`` of a plain boxcar. ``H(0) = 1`` (the mean level passes), the first zero is at
+    ``n = 2 / l`` and the envelope of the sidelobes falls as ``n⁻²``.
+
+    Parameters
+    ----------
+    n_per_m : array_like of float
+        Spatial frequencies, cycles/m (any sign; the response is even).
+    envelope_m : float
+        Contact length ``l``, m (finite, >= 0); 0 is a point contact, ``H = 1``.
+
+    Returns
+    -------
+    numpy.ndarray of float64
+        ``H(n)``, dimensionless, in [0, 1], same shape as ``n_per_m``.
+
+    Raises
+    ------
+    ValueError
+        If ``envelope_m`` is negative or not finite, or any frequency is not finite.
+
+    Notes
+    -----
+    `generate_profile` applies this response on its rFFT grid, so there the filter is circular
+    over the FFT length, exactly like the road's shaping filter: the trailing edge of the
+    footprint at the start of the profile averages the end of the FFT-length signal.
+    """
+    length = _check_envelope(envelope_m)
+    freq = np.asarray(n_per_m, dtype=np.float64)
+    if not np.all(np.isfinite(freq)):
+        raise ValueError("spatial frequencies n_per_m must be finite")
+    # numpy's sinc is the normalised sin(πx)/(πx), with the removable singularity at 0 handled.
+    # asarray: a scalar frequency still gives a (0-d) array, as documented
+    out: FloatArray = np.asarray(np.sinc(freq * (0.5 * length)) ** 2, dtype=np.float64)
     return out
 
 
@@ -529,6 +600,7 @@ def generate_profile(
     dtype: npt.DTypeLike = np.float64,
     noise_rng: np.random.Generator | None = None,
     normals: Literal["ziggurat", "numpy"] = "ziggurat",
+    envelope_m: float = 0.0,
 ) -> RoadProfile:
     """Generate one piecewise-stationary road profile.
 
@@ -571,6 +643,16 @@ def generate_profile(
         Normal generator of the white noise: `standard_normals` (default), or
         ``rng.standard_normal(M, dtype)`` in the FFT's dtype, the generator of release edd8a49
         and of schema-1 campaigns, kept so that their roads can still be rebuilt exactly.
+    envelope_m : float
+        Tyre contact length ``l``, m (finite, >= 0). When > 0 the profile is the *effective* road
+        under a tyre of that footprint: the amplitude of step 3 is multiplied by
+        `envelope_response` ``H(n_k) = sinc²(n_k l / 2)`` (a triangular average over ``l``),
+        applied exactly on the FFT grid and hence circular over the ``M`` samples like the road
+        filter itself. The random draws are unchanged, so the same generator state gives the
+        point-contact road filtered. 0 (default) is a point contact and leaves every number
+        bit-identical to a generator without the filter. Do not apply it to a road estimated
+        from a vehicle's responses, which is already that vehicle's effective road
+        (``docs/tyre_envelope.md``).
 
     Returns
     -------
@@ -582,7 +664,8 @@ def generate_profile(
     ------
     ValueError
         On a non-finite or non-positive ``s0``, ``theta``, ``length_m``, ``spatial_step_m`` or
-        ``section_length_m``, a band outside (0, Nyquist], or a profile too short for the band.
+        ``section_length_m``, a band outside (0, Nyquist], a profile too short for the band, or a
+        negative or non-finite ``envelope_m``.
 
     Notes
     -----
@@ -595,7 +678,8 @@ def generate_profile(
        `standard_normals` (the same values for both precisions), each multiplied by
        ``sqrt(S0 · r_j)`` (sample i in section j) in the precision of the FFT as it is drawn.
     3. ``h = IRFFT(|H(n_k)| · RFFT(w))`` with ``|H(n_k)| = sqrt(Gd(n_k; S0=1) / (2Δx))`` for
-       ``n_k = k / (MΔx)`` inside the band and 0 outside; the first ``n`` samples are kept.
+       ``n_k = k / (MΔx)`` inside the band and 0 outside, times ``envelope_response(n_k, l)``
+       when ``envelope_m = l > 0``; the first ``n`` samples are kept.
 
     Because ``E[r_j] = 1`` the modulated noise is still white with unit variance on average, so the
     expected PSD of ``h`` is exactly ``Gd`` inside the band. The filter is circular over ``M``
@@ -624,6 +708,7 @@ def generate_profile(
             f"section_length_m={section_length_m} is shorter than spatial_step_m={spatial_step_m}"
         )
     lo, hi = check_band(band_per_m, spatial_step_m)
+    envelope_m = _check_envelope(envelope_m)
     n = round(length_m / spatial_step_m)
     if n < 2 or n * spatial_step_m * lo < 1.0:
         raise ValueError(
@@ -652,7 +737,13 @@ def generate_profile(
     else:
         raise ValueError(f"normals must be 'ziggurat' or 'numpy', got {normals!r}")
 
-    amplitude = _unit_amplitude(n_fft, spatial_step_m, (lo, hi), float(waviness), single)
+    if envelope_m > 0.0:
+        amplitude = _unit_amplitude(
+            n_fft, spatial_step_m, (lo, hi), float(waviness), single, envelope_m
+        )
+    else:
+        # The very call (and cache entry) of a point contact: bit-identical, no multiply.
+        amplitude = _unit_amplitude(n_fft, spatial_step_m, (lo, hi), float(waviness), single)
 
     spectrum = scipy.fft.rfft(work, workers=1, overwrite_x=True)
     spectrum *= amplitude
