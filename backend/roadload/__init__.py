@@ -6,7 +6,7 @@ virtual-customer populations and fatigue life. It imports nothing from the web, 
 plotting layers.
 
 Road model
-    `iso8608_psd`, `iso8608_class`, `generate_profile`, `RoadProfile`
+    `iso8608_psd`, `iso8608_class`, `generate_profile`, `RoadProfile`, `envelope_response`
 Identification
     `welch_psd`, `fit_s0`, `estimate_theta`, `identify_profile`, `iri`
 Vehicle
@@ -16,6 +16,9 @@ Damage
 Campaign and population
     `CampaignSettings` (`declared_settings`, `SettingInfo`), `RegionDataset`, `reference_region`,
     `run_campaign`, `simulate_customers`, `build_result`, `CampaignResult`, `compare`
+Studies
+    `run_study`, `plan_study`, `parse_factor`, `factor_from_dict`, `preset_factors`, `PRESETS`,
+    `variant_result`, `study_document`, `Factor`, `Variant`, `StudyPlan`, `Study`, `StudyError`
 Result files
     `SCHEMA_VERSION`, `READABLE_SCHEMA_VERSIONS`, `RANDOM_STREAMS`, `INLINE_CUSTOMERS_MAX`,
     `CustomerArrays`, `sidecar_name`, `encode_document`
@@ -31,6 +34,7 @@ from roadload._campaign import (
     TruncationError,
     customer_generator,
     customer_speeds,
+    effective_vehicle,
     limit_math_threads,
     regenerate_road,
     run_simulations,
@@ -127,12 +131,14 @@ from roadload._road import (
     ISO_CLASS_BOUNDS,
     ISO_CLASS_GEOMETRIC_MEAN,
     RoadProfile,
+    envelope_response,
     generate_profile,
     iso8608_class,
     iso8608_psd,
 )
 from roadload._settings import (
     SETTING_INFO_KEY,
+    VEHICLE_FACTORS,
     CampaignSettings,
     DeclaredSetting,
     SettingInfo,
@@ -149,6 +155,22 @@ from roadload._situations import (
     Situation,
 )
 from roadload._speed import SpeedModelError, draw_speeds
+from roadload._study import (
+    POPULATION_SETTINGS,
+    PRESETS,
+    Factor,
+    Study,
+    StudyError,
+    StudyPlan,
+    Variant,
+    factor_from_dict,
+    parse_factor,
+    plan_study,
+    preset_factors,
+    run_study,
+    study_document,
+    variant_result,
+)
 from roadload._usage import draw_usage
 from roadload._version import __version__
 
@@ -214,6 +236,8 @@ __all__ = [
     "draw_population",
     "draw_speeds",
     "draw_usage",
+    "effective_vehicle",
+    "envelope_response",
     "estimate_theta",
     "fit_s0",
     "generate_profile",
@@ -311,3 +335,20 @@ __all__ += [
 
 # Used by the service's plots and the worker's process hooks (public names only outside the core).
 __all__ += ["ISO_CLASS_BOUNDS", "ISO_CLASS_GEOMETRIC_MEAN", "limit_math_threads", "warm_up_kernels"]
+__all__ += [
+    "POPULATION_SETTINGS",
+    "PRESETS",
+    "Factor",
+    "Study",
+    "StudyError",
+    "StudyPlan",
+    "Variant",
+    "factor_from_dict",
+    "parse_factor",
+    "plan_study",
+    "preset_factors",
+    "run_study",
+    "study_document",
+    "variant_result",
+]
+__all__ += ["VEHICLE_FACTORS"]

@@ -16,7 +16,7 @@ white noise                ``(0, s, 1 + j, k, 3)``                  ziggurat nor
 =========================  =======================================  ================================
 
 (`CUSTOMER_STREAM`, `SPEED_STREAM`, `FIRST_SITUATION_STREAM`, `STREAM_QUANTITIES`; k is the road
-of the situation, 0 while a customer drives one road per situation.) Consequences:
+of the situation, 0..``roads_per_situation`` − 1.) Consequences:
 
 - a customer's numbers depend on the seed and on ``s`` alone: any split of the customers into
   chunks, on any number of processes, gives identical results;
@@ -24,7 +24,8 @@ of the situation, 0 while a customer drives one road per situation.) Consequence
   the noise generator) or adding roads k ≥ 1 leaves every other quantity's draws untouched,
   because no quantity reads another one's stream and no draw consumes a random number of values:
   the truncated normals of S0 (> 0) and θ (≥ ``theta_min``) take one uniform each, by inversion
-  of the CDF (`roadload._truncated`), and the speeds one normal per component
+  of the CDF (`roadload._truncated`) — and so do the lognormal and gamma S0 of
+  ``s0_distribution``, from the very same uniform — and the speeds one normal per component
   (`roadload._speed.draw_speeds`) — no rejection loop anywhere. (The ratios' *values* depend on
   θ, their gamma shape; their stream does not.)
 - `regenerate_road` rebuilds a profile from the same keys, so the drill-down shows the very road
@@ -45,16 +46,17 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from types import MappingProxyType
-from typing import Final
+from typing import Any, Final
 
 import numpy as np
 import numpy.typing as npt
+from scipy import special
 
 from roadload._datasets import RegionDataset
 from roadload._fused import simulate_damage
 from roadload._quarter_car import Vehicle, discretize
 from roadload._road import RoadProfile, generate_profile, standard_normals
-from roadload._settings import CampaignSettings
+from roadload._settings import VEHICLE_FACTORS, CampaignSettings
 from roadload._situations import N_SITUATIONS, SITUATIONS
 from roadload._speed import draw_speeds, draw_speeds_v1
 from roadload._truncated import open_uniform, truncated_normal_inverse
@@ -100,14 +102,14 @@ class SimulationBlock:
     indices : numpy.ndarray of int64, shape (n,)
         Simulated-customer indices s, increasing.
     damage : dict of str to numpy.ndarray, shape (n, 15)
-        Pseudo-damage of one profile of length L per criterion and situation, (m/s²)^β for the
-        accelerations, m^β for suspension travel.
-    s0 : numpy.ndarray, shape (n, 15)
-        Drawn S0 behind every profile, m³.
-    theta : numpy.ndarray, shape (n, 15)
-        Drawn θ behind every profile.
+        Pseudo-damage of L km of road per criterion and situation (the sum over the situation's
+        k roads of L / k each), (m/s²)^β for the accelerations, m^β for suspension travel.
+    s0 : numpy.ndarray, shape (n, 15), or (n, 15, k) when ``roads_per_situation`` k > 1
+        Drawn S0 behind every road (``s0_scale`` applied), m³.
+    theta : numpy.ndarray, shape (n, 15), or (n, 15, k) when k > 1
+        Drawn θ behind every road.
     speed_kmh : numpy.ndarray, shape (n, 15)
-        Drawn mean speed behind every profile, km/h.
+        Drawn mean speed of every customer and situation (shared by its k roads), km/h.
     """
 
     indices: npt.NDArray[np.int64]
@@ -120,6 +122,31 @@ class SimulationBlock:
     def size(self) -> int:
         """Number of simulated customers in the block."""
         return int(self.indices.size)
+
+    def realised(self) -> dict[str, dict[str, dict[str, float]]]:
+        """Return the mean and std of the draws actually made, per situation.
+
+        Returns
+        -------
+        dict
+            ``{situation key: {"S0": {"mean", "std"}, "theta": {...}, "speed_kmh": {...}}}``,
+            keyed by `Situation.key` as result.json's ``contributions``; S0 in m³, speed in
+            km/h. S0 and θ are taken over the n × k roads, the speed over the n customers; the
+            std is that of the draws themselves (``numpy.std``, ddof 0), so it is defined for
+            one customer too.
+        """
+        out: dict[str, dict[str, dict[str, float]]] = {}
+        for j, situation in enumerate(SITUATIONS):
+            entry = {}
+            for name, values in (
+                ("S0", self.s0[:, j]),
+                ("theta", self.theta[:, j]),
+                ("speed_kmh", self.speed_kmh[:, j]),
+            ):
+                flat = np.asarray(values, dtype=np.float64).reshape(-1)
+                entry[name] = {"mean": float(np.mean(flat)), "std": float(np.std(flat))}
+            out[situation.key] = entry
+        return out
 
     @staticmethod
     def concatenate(blocks: Iterable[SimulationBlock]) -> SimulationBlock:
@@ -226,6 +253,51 @@ def _truncated_normal(
     return x
 
 
+def _inverse_positive(distribution: str, mean: float, std: float, u: float) -> float:
+    """Return the ``u``-quantile of the lognormal or gamma law of mean ``mean``, std ``std``.
+
+    Lognormal: σ_ln² = ln(1 + std²/mean²), μ_ln = ln(mean) − σ_ln²/2. Gamma: shape mean²/std²,
+    scale std²/mean. Both have exactly the given mean and std. Above u = ½ the upper-tail
+    probability 1 − u (exact for such u) is inverted instead of u, so that a level near 1
+    keeps its precision; the quantile is increasing in u either way.
+    """
+    upper = u > 0.5
+    if distribution == "lognormal":
+        var_ln = math.log1p((std / mean) ** 2)
+        z = -float(special.ndtri(1.0 - u)) if upper else float(special.ndtri(u))
+        x = math.exp(math.log(mean) - 0.5 * var_ln + math.sqrt(var_ln) * z)
+    elif distribution == "gamma":
+        shape = (mean / std) ** 2
+        scale = std**2 / mean
+        g = special.gammainccinv(shape, 1.0 - u) if upper else special.gammaincinv(shape, u)
+        x = scale * float(g)
+    else:
+        raise ValueError(f"unknown S0 distribution {distribution!r}")
+    # A small shape puts the lowest levels below the smallest float: S0 must stay > 0.
+    return x if x > 0.0 else math.nextafter(0.0, math.inf)
+
+
+def _draw_s0(
+    distribution: str, mean: float, std: float, rng: np.random.Generator, what: str
+) -> float:
+    """Draw S0 (> 0) with the table's mean and std from one uniform of ``rng`` (by inversion).
+
+    ``"normal"`` is the normal truncated at S0 > 0 (`_truncated_normal`); ``"lognormal"`` and
+    ``"gamma"`` have the mean and std exactly (see `_inverse_positive`). All three read the
+    same single uniform, so changing the distribution changes the value, never the stream.
+    """
+    if distribution == "normal":
+        return _truncated_normal(mean, std, 0.0, True, rng, what)
+    if not (math.isfinite(mean) and math.isfinite(std)) or std < 0.0 or mean <= 0.0:
+        raise TruncationError(
+            f"{what}: a {distribution} S0 needs a positive mean and a std >= 0 "
+            f"(got {mean:g}, {std:g})"
+        )
+    if std == 0.0:
+        return mean
+    return _inverse_positive(distribution, mean, std, open_uniform(rng))
+
+
 def _situation_road(
     dataset: RegionDataset,
     settings: CampaignSettings,
@@ -238,6 +310,8 @@ def _situation_road(
 ) -> tuple[float, float, RoadProfile]:
     # dtype only changes the storage of the heights: float32 holds the very values of the
     # single-precision generator, which float64 (for callers who keep the profile) widens.
+    # Any road k >= 0 has its keys (the stream tests draw beyond roads_per_situation); the
+    # public `regenerate_road` refuses the roads a campaign did not drive.
     if road < 0:
         raise ValueError(f"road index must be >= 0, got {road}")
     road_type = SITUATIONS[situation].road_type
@@ -246,8 +320,14 @@ def _situation_road(
     def stream(quantity: str) -> np.random.Generator:
         return _quantity_generator(seed, customer, situation, road, quantity)
 
-    s0 = _truncated_normal(
-        stats.s0_mean, stats.s0_std, 0.0, True, stream("s0"), f"S0 of {road_type}"
+    # The scale comes after the draw: the same uniform, so a variant's roads are the base
+    # campaign's own roads, only rougher or smoother (× 1.0 leaves every bit as it was).
+    s0 = settings.s0_scale * _draw_s0(
+        settings.s0_distribution,
+        stats.s0_mean,
+        stats.s0_std,
+        stream("s0"),
+        f"S0 of {road_type}",
     )
     theta = _truncated_normal(
         stats.theta_mean,
@@ -257,16 +337,19 @@ def _situation_road(
         stream("theta"),
         f"theta of {road_type}",
     )
+    # envelope_m = 0 (the default) is the point contact: generate_profile then makes no
+    # multiply at all, so the profile is bit-identical to one generated without the keyword.
     profile = generate_profile(
         s0,
         theta,
-        settings.profile_length_m,
+        settings.profile_length_m / settings.roads_per_situation,
         stream("section_ratios"),
         spatial_step_m=settings.spatial_step_m,
         band_per_m=settings.band_per_m,
         section_length_m=settings.section_length_m,
         dtype=dtype,
         noise_rng=stream("white_noise"),
+        envelope_m=settings.tyre_envelope_m,
     )
     return s0, theta, profile
 
@@ -321,19 +404,26 @@ def customer_speeds(
 ) -> npt.NDArray[np.float64]:
     """Return the 15 mean speeds of simulated customer ``customer``, km/h.
 
-    ``streams=1`` draws them as release edd8a49 did (whole-vector redraw), for schema-1 results.
+    ``streams=1`` draws them as release edd8a49 did (whole-vector redraw), for schema-1 results;
+    ``speed_scale`` multiplies the speeds of streams 2 only (that release had no such setting,
+    so its results all have 1).
     """
     stats = dataset.situation_stats()
     if streams not in (1, 2):
         raise ValueError(f"streams must be 1 or 2, got {streams}")
     draw = draw_speeds if streams == 2 else draw_speeds_v1
-    return draw(
+    speeds = draw(
         [st.speed_mean_kmh for st in stats],
         [st.speed_std_kmh for st in stats],
         settings.speed_correlation,
         settings.speed_min_kmh,
         customer_generator(seed, customer, SPEED_STREAM),
     )
+    if streams == 1:
+        return speeds
+    # After the truncated draw: the same normals, every speed times the factor (× 1.0 exact).
+    scaled: npt.NDArray[np.float64] = speeds * settings.speed_scale
+    return scaled
 
 
 def regenerate_road(
@@ -348,21 +438,28 @@ def regenerate_road(
 ) -> tuple[float, float, float, RoadProfile]:
     """Regenerate the road one simulated customer drove in one situation.
 
-    ``road`` is the road k of the situation (0, the only one today). The profile is built from
-    the same streams and in the same precision as in `simulate_customers`, widened to float64.
+    ``road`` is the road k of the situation, 0..``settings.roads_per_situation`` − 1; each of the
+    k roads is L / k long. The profile is built from the same streams and in the same precision
+    as in `simulate_customers`, widened to float64.
     ``streams=1`` rebuilds the road of a campaign run by release edd8a49 (schema-1 results: one
     stream per situation, rejection loops, numpy normals); only road 0 exists there.
 
     Returns
     -------
     s0 : float
-        Drawn S0, m³.
+        Drawn S0 (``s0_scale`` applied), m³.
     theta : float
         Drawn θ.
     speed_kmh : float
-        Drawn mean speed, km/h.
+        Drawn mean speed of the situation (shared by its k roads), km/h.
     profile : RoadProfile
         The very profile the campaign simulated (same seed, same streams).
+
+    Raises
+    ------
+    ValueError
+        For a situation, customer or streams out of range, or ``road`` not below
+        ``settings.roads_per_situation``.
     """
     if not 0 <= situation < N_SITUATIONS:
         raise ValueError(f"situation must be in 0..{N_SITUATIONS - 1}, got {situation}")
@@ -372,6 +469,11 @@ def regenerate_road(
         raise ValueError(f"streams must be 1 or 2, got {streams}")
     if streams == 1 and road != 0:
         raise ValueError("version-1 streams have one road per situation (road 0)")
+    if not 0 <= road < settings.roads_per_situation:
+        raise ValueError(
+            f"road must be in 0..{settings.roads_per_situation - 1} "
+            f"(roads_per_situation {settings.roads_per_situation}), got {road}"
+        )
     speed = float(customer_speeds(dataset, settings, seed, customer, streams=streams)[situation])
     if streams == 1:
         s0, theta, profile = _situation_road_v1(dataset, settings, seed, customer, situation)
@@ -402,9 +504,12 @@ def simulate_customers(
     dataset : RegionDataset
         Road, speed and usage statistics of the region.
     vehicle : Vehicle
-        Quarter-car parameters (sprung mass per payload).
+        Quarter-car parameters (sprung mass per payload): the *effective* vehicle, overrides
+        and the settings' vehicle factors already applied (`effective_vehicle`); they are not
+        applied again here.
     settings : CampaignSettings
-        Campaign settings (criteria, L, Δx, band, β, truncations).
+        Campaign settings (criteria, L, Δx, band, β, truncations, S0 distribution and scale,
+        roads per situation).
     seed : int
         Campaign seed.
     indices : iterable of int
@@ -417,6 +522,7 @@ def simulate_customers(
     Returns
     -------
     SimulationBlock
+        S0 and θ of shape (n, 15) for one road per situation, (n, 15, k) for k > 1.
     """
     idx = np.array(sorted(set(int(i) for i in indices)), dtype=np.int64)
     if idx.size and idx[0] < 0:
@@ -424,8 +530,9 @@ def simulate_customers(
     n = idx.size
     criteria = settings.criteria
     damage = {c: np.empty((n, N_SITUATIONS)) for c in criteria}
-    s0 = np.empty((n, N_SITUATIONS))
-    theta = np.empty((n, N_SITUATIONS))
+    roads = settings.roads_per_situation
+    s0 = np.empty((n, N_SITUATIONS, roads))
+    theta = np.empty((n, N_SITUATIONS, roads))
     speed = np.empty((n, N_SITUATIONS))
     cars = {p: vehicle.quarter_car(p) for p in {s.payload for s in SITUATIONS}}
     for row, customer in enumerate(idx):
@@ -433,23 +540,77 @@ def simulate_customers(
         for j, situation in enumerate(SITUATIONS):
             if should_cancel is not None and should_cancel():
                 raise CampaignCancelled(f"cancelled before customer {customer}, situation {j}")
-            # float32 heights: the generator's own values, read by the fused kernel without a
-            # 3.2 MB float64 copy per 20 km (the damage equals that of the float64 heights).
-            s0[row, j], theta[row, j], profile = _situation_road(
-                dataset, settings, seed, int(customer), j, dtype=np.float32
-            )
             dt = settings.spatial_step_m / (speed[row, j] / 3.6)
             model = discretize(cars[situation.payload], dt, hold="foh")
-            # One pass: simulation and rainflow counting of every criterion, no response stored.
-            values = simulate_damage(
-                model, profile.heights, settings.basquin_beta, outputs=criteria
-            )
-            for k, criterion in enumerate(criteria):
-                damage[criterion][row, j] = values[k]
-            del profile
+            for r in range(roads):
+                # float32 heights: the generator's own values, read by the fused kernel without
+                # a 3.2 MB float64 copy per 20 km (the damage equals that of float64 heights).
+                s0[row, j, r], theta[row, j, r], profile = _situation_road(
+                    dataset, settings, seed, int(customer), j, road=r, dtype=np.float32
+                )
+                # One pass: simulation and rainflow counting of every criterion, no response
+                # stored.
+                values = simulate_damage(
+                    model, profile.heights, settings.basquin_beta, outputs=criteria
+                )
+                for c, criterion in enumerate(criteria):
+                    # Road 0 is assigned, not added to 0.0, so one road keeps its exact bits.
+                    if r == 0:
+                        damage[criterion][row, j] = values[c]
+                    else:
+                        damage[criterion][row, j] += values[c]
+                del profile
             if progress is not None:
                 progress(1)
+    if roads == 1:  # the shape of one road per situation, as before the setting existed
+        s0, theta = np.ascontiguousarray(s0[:, :, 0]), np.ascontiguousarray(theta[:, :, 0])
     return SimulationBlock(indices=idx, damage=damage, s0=s0, theta=theta, speed_kmh=speed)
+
+
+def effective_vehicle(
+    vehicle: Vehicle, overrides: Mapping[str, Any] | None, settings: CampaignSettings
+) -> Vehicle:
+    """Return the vehicle a campaign simulates: vehicle.json, then overrides, then factors.
+
+    The settings' vehicle factors (``sprung_mass_factor`` on every payload's sprung mass,
+    ``unsprung_mass_factor``, ``suspension_stiffness_factor``, ``suspension_damping_factor``,
+    ``tyre_stiffness_factor``) multiply the parameters after the overrides: an override
+    ``{"tyre_stiffness_factor": 1.25}`` and the setting ``tyre_stiffness_factor=1.25`` together
+    multiply kt by 1.25 × 1.25 = 1.5625.
+
+    Parameters
+    ----------
+    vehicle : Vehicle
+        The base vehicle (vehicle.json).
+    overrides : mapping or None
+        Parameter values by vehicle.json key and/or ``tyre_stiffness_factor``, as for
+        `Vehicle.with_overrides`; None or empty for none.
+    settings : CampaignSettings
+        The campaign's settings (their vehicle factors).
+
+    Returns
+    -------
+    Vehicle
+        The effective vehicle, to pass to `simulate_customers` (which applies nothing more).
+
+    Raises
+    ------
+    ValueError
+        On a bad override (see `Vehicle.with_overrides`).
+    """
+    out = vehicle.with_overrides(overrides) if overrides else vehicle
+    factors = {name: float(getattr(settings, name)) for name in VEHICLE_FACTORS}
+    if all(f == 1.0 for f in factors.values()):
+        return out
+    data = out.to_dict()
+    data["sprung_mass_kg"] = {
+        p: m * factors["sprung_mass_factor"] for p, m in data["sprung_mass_kg"].items()
+    }
+    data["unsprung_mass_kg"] *= factors["unsprung_mass_factor"]
+    data["suspension_stiffness_n_per_m"] *= factors["suspension_stiffness_factor"]
+    data["suspension_damping_ns_per_m"] *= factors["suspension_damping_factor"]
+    data["tyre_stiffness_n_per_m"] *= factors["tyre_stiffness_factor"]
+    return Vehicle.from_dict(data)
 
 
 def split_indices(n: int, chunks: int) -> list[list[int]]:

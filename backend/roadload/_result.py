@@ -18,7 +18,12 @@ import numpy as np
 import numpy.typing as npt
 import orjson
 
-from roadload._campaign import ProgressCallback, SimulationBlock, run_simulations
+from roadload._campaign import (
+    ProgressCallback,
+    SimulationBlock,
+    effective_vehicle,
+    run_simulations,
+)
 from roadload._datasets import RegionDataset
 from roadload._population import (
     CONVERGENCE_STREAM,
@@ -346,7 +351,7 @@ class CampaignResult:
     settings : CampaignSettings
         Settings with the region-dependent defaults resolved.
     vehicle : Vehicle
-        Effective vehicle (overrides applied).
+        Effective vehicle (overrides, then the settings' vehicle factors applied).
     vehicle_overrides : dict
         Overrides as given, e.g. ``{"tyre_stiffness_factor": 1.25}``.
     dataset : RegionDataset
@@ -404,6 +409,15 @@ class CampaignResult:
         return 100.0 * self.population.usage
 
     @property
+    def realised(self) -> dict[str, dict[str, dict[str, float]]]:
+        """Mean and std of the S0, θ and speeds drawn, per situation (`SimulationBlock.realised`).
+
+        result.json writes it as ``realised``; it is always recomputed from the draws, so a
+        file written before the key existed reads the same.
+        """
+        return self.simulations.realised()
+
+    @property
     def scale(self) -> float:
         """Return mileage / L: profiles of length L extrapolated to the target mileage."""
         return self.settings.mileage_km / self.settings.profile_length_km
@@ -430,11 +444,14 @@ class CampaignResult:
             "usage_model": USAGE_MODEL_LABELS[self.settings.usage_model or "dirichlet"],
             "situations": [{"road_type": s.road_type, "payload": s.payload} for s in SITUATIONS],
             "simulations": {c: out(d) for c, d in sim.damage.items()},
+            # S0 and θ are (N, 15), or (N, 15, k) with k > 1 roads per situation.
             "draws": {
                 "S0": out(sim.s0),
                 "theta": out(sim.theta),
                 "speed_kmh": out(sim.speed_kmh),
             },
+            # Derived from the draws (a reader recomputes it, so older files need not have it).
+            "realised": sim.realised(),
         }
         if sidecar is None:
             doc["customers"] = {c: out(d) for c, d in self.customers.items()}
@@ -593,11 +610,13 @@ class CampaignResult:
                 return a
 
             draws = doc["draws"]
+            k = settings.roads_per_situation
+            road_shape = (n, N_SITUATIONS) if k == 1 else (n, N_SITUATIONS, k)
             block = SimulationBlock(
                 indices=np.arange(n, dtype=np.int64),
                 damage={c: arr(doc["simulations"][c], (n, N_SITUATIONS)) for c in criteria},
-                s0=arr(draws["S0"], (n, N_SITUATIONS)),
-                theta=arr(draws["theta"], (n, N_SITUATIONS)),
+                s0=arr(draws["S0"], road_shape),
+                theta=arr(draws["theta"], road_shape),
                 speed_kmh=arr(draws["speed_kmh"], (n, N_SITUATIONS)),
             )
             m = int(settings.virtual_customers or 0)
@@ -713,7 +732,8 @@ def build_result(
     dataset : RegionDataset
         The region the campaign ran on (usage table, survey rows).
     vehicle : Vehicle
-        The effective vehicle (overrides already applied).
+        The effective vehicle (overrides and vehicle factors already applied,
+        `roadload.effective_vehicle`).
     settings : CampaignSettings
         Resolved settings (see `CampaignSettings.resolved`).
     seed : int
@@ -827,7 +847,8 @@ def run_campaign(
     dataset : RegionDataset
         Region statistics.
     vehicle : Vehicle
-        Base vehicle; ``vehicle_overrides`` are applied to it.
+        Base vehicle; ``vehicle_overrides`` and then the settings' vehicle factors are applied
+        to it (`roadload.effective_vehicle`).
     settings : CampaignSettings
         Settings; region-dependent defaults are resolved here.
     seed : int
@@ -847,7 +868,7 @@ def run_campaign(
         surveyed_customers=dataset.surveyed_customers,
         has_survey_rows=dataset.survey_rows is not None,
     )
-    effective = vehicle.with_overrides(vehicle_overrides) if vehicle_overrides else vehicle
+    effective = effective_vehicle(vehicle, vehicle_overrides, resolved)
     t0 = time.perf_counter()
     block = run_simulations(dataset, effective, resolved, seed, workers=workers, progress=progress)
     t1 = time.perf_counter()

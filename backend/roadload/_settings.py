@@ -18,6 +18,18 @@ from roadload._situations import CRITERIA, DEFAULT_CRITERIA
 
 USAGE_MODELS = ("dirichlet", "survey")
 
+S0_DISTRIBUTIONS = ("normal", "lognormal", "gamma")
+"""Distributions S0 may be drawn from, each with the road type's tabulated mean and std."""
+
+VEHICLE_FACTORS = (
+    "sprung_mass_factor",
+    "unsprung_mass_factor",
+    "suspension_stiffness_factor",
+    "suspension_damping_factor",
+    "tyre_stiffness_factor",
+)
+"""Settings that multiply one vehicle parameter each (see `roadload.effective_vehicle`)."""
+
 SETTING_INFO_KEY = "roadload.setting"
 """Key of a `SettingInfo` in the metadata of a `CampaignSettings` field."""
 
@@ -204,6 +216,29 @@ class CampaignSettings:
         Replicates of the bootstrap confidence intervals.
     confidence_level : float
         Two-sided level of the bootstrap percentile intervals.
+    s0_distribution : {"normal", "lognormal", "gamma"}
+        Distribution of S0, always with the road type's tabulated mean and std: the normal
+        truncated at S0 > 0 (the method's own), or a lognormal or gamma with exactly that mean
+        and std. Each is drawn by inversion from the same single uniform of the S0 stream, so
+        the three variants of one road share their random number (common random numbers).
+    s0_scale : float
+        Multiplies every drawn S0 (after the draw; the random numbers are unchanged). At β = 6
+        the damage of every profile scales by s0_scale³.
+    speed_scale : float
+        Multiplies every drawn mean speed (after its truncated draw).
+    roads_per_situation : int
+        k, independent roads (S0, θ, profile) each simulated customer drives per situation,
+        each L / k long; the damage of the situation is the sum of the k roads' damages and the
+        mean speed stays one per situation. With k > 1 the draws of S0 and θ have shape
+        (N, 15, k). L / k must be at least one section and one wavelength of the band's lower
+        edge.
+    tyre_envelope_m : float
+        Length of the tyre's enveloping filter applied to generated profiles, m; 0 for none.
+    sprung_mass_factor, unsprung_mass_factor, suspension_stiffness_factor,
+    suspension_damping_factor, tyre_stiffness_factor : float
+        Multiply that vehicle parameter (the sprung mass of every payload), after vehicle.json
+        and the campaign's vehicle overrides: an override ``{"tyre_stiffness_factor": 1.25}``
+        and the setting 1.25 together multiply kt by 1.5625.
     """
 
     simulations_per_situation: int = field(
@@ -287,6 +322,46 @@ class CampaignSettings:
         default=0.95,
         metadata=_info("two-sided level of the bootstrap intervals", "float", gt=0, lt=1),
     )
+    s0_distribution: str = field(
+        default="normal",
+        metadata=_info(
+            "distribution of S0 (table mean and std; normal truncated at S0 > 0)",
+            "choice",
+            choices=S0_DISTRIBUTIONS,
+        ),
+    )
+    s0_scale: float = field(default=1.0, metadata=_info("factor on every drawn S0", "float", gt=0))
+    speed_scale: float = field(
+        default=1.0, metadata=_info("factor on every drawn mean speed", "float", gt=0)
+    )
+    roads_per_situation: int = field(
+        default=1,
+        metadata=_info(
+            "k, independent roads of length L/k per customer and situation", "int", ge=1
+        ),
+    )
+    tyre_envelope_m: float = field(
+        default=0.0,
+        metadata=_info("tyre enveloping length (0: none)", "float", unit="m", ge=0),
+    )
+    sprung_mass_factor: float = field(
+        default=1.0, metadata=_info("factor on the sprung mass of every payload", "float", gt=0)
+    )
+    unsprung_mass_factor: float = field(
+        default=1.0, metadata=_info("factor on the unsprung mass", "float", gt=0)
+    )
+    suspension_stiffness_factor: float = field(
+        default=1.0, metadata=_info("factor on the suspension stiffness", "float", gt=0)
+    )
+    suspension_damping_factor: float = field(
+        default=1.0, metadata=_info("factor on the suspension damping", "float", gt=0)
+    )
+    tyre_stiffness_factor: float = field(
+        default=1.0,
+        metadata=_info(
+            "factor on the tyre stiffness (after any vehicle override, e.g. 1.25)", "float", gt=0
+        ),
+    )
 
     def __post_init__(self) -> None:
         self.validate()
@@ -322,6 +397,17 @@ class CampaignSettings:
             "profile_length_km",
             "at least one section long",
         )
+        k = self.roads_per_situation
+        if k > 1:
+            road_m = self.profile_length_m / k
+            # The relative slack forgives the rounding of L / k (20 km over 3 roads, say).
+            need(
+                road_m * (1 + 1e-12) >= max(self.section_length_m, 1.0 / band[0]),
+                "roads_per_situation",
+                f"small enough that each road (L/k = {road_m:g} m) is at least one section "
+                f"({self.section_length_m:g} m) and one wavelength 1/band_per_m[0] "
+                f"({1.0 / band[0]:g} m) long",
+            )
 
     # -- derived quantities -----------------------------------------------------------------
     @property

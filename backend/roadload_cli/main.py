@@ -118,10 +118,9 @@ def _cmd_campaign_run(args: argparse.Namespace) -> int:
     vehicle = (
         Vehicle.from_dict(_read_json(args.vehicle, "vehicle")) if args.vehicle else DEFAULT_VEHICLE
     )
+    # --tyre-stiffness-factor and the other vehicle factors are campaign settings now: their
+    # flags come with the others, and run_campaign applies them to the vehicle.
     settings = settings_from_args(args)
-    overrides: dict[str, Any] = {}
-    if args.tyre_stiffness_factor is not None:
-        overrides["tyre_stiffness_factor"] = args.tyre_stiffness_factor
     workers = args.workers or (os.cpu_count() or 1)
     out = Path(args.out)
     if not out.parent.exists():
@@ -136,7 +135,6 @@ def _cmd_campaign_run(args: argparse.Namespace) -> int:
             vehicle,
             settings,
             args.seed,
-            vehicle_overrides=overrides or None,
             workers=workers,
             progress=update,
             population_progress=population.update,
@@ -264,12 +262,6 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--dataset", help="region dataset JSON (reference_campaign.json layout)")
     run.add_argument("--vehicle", help="vehicle.json (defaults: the documented vehicle)")
     run.add_argument(
-        "--tyre-stiffness-factor",
-        type=positive_float,
-        default=None,
-        help="multiply the tyre stiffness (e.g. 1.25)",
-    )
-    run.add_argument(
         "--seed", type=non_negative_int, default=1, help="seed of every random draw [1]"
     )
     run.add_argument(
@@ -329,6 +321,10 @@ def build_parser() -> argparse.ArgumentParser:
     from roadload_cli.estimate import register as register_estimate
 
     register_estimate(sub)
+
+    from roadload_cli.study import register as register_study
+
+    register_study(sub)
 
     # db, admin, backup, restore, api, worker, serve: they import the service only when run.
     from roadload_cli.service_commands import register

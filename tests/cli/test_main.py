@@ -125,7 +125,8 @@ def test_result_json_has_every_documented_field(results: dict[str, Path]) -> Non
         assert np.asarray(doc["draws"][k]).shape == (2, 15)
     assert doc["provenance"]["version"]
     kt = json.loads(results["A_kt"].read_text())
-    assert kt["vehicle_overrides"] == {"tyre_stiffness_factor": 1.25}
+    # The flag is the campaign setting now (declared once), no longer a vehicle override.
+    assert kt["vehicle_overrides"] == {} and kt["settings"]["tyre_stiffness_factor"] == 1.25
     assert kt["vehicle"]["tyre_stiffness_n_per_m"] == pytest.approx(250000.0)
     assert kt["draws"] == doc["draws"], "a variant reuses the seed: same roads and speeds"
 
@@ -213,6 +214,26 @@ def test_bad_region_vehicle_and_output(tmp_path: Path, capsys) -> None:
         ["campaign", "run", "--region", "A", "--out", str(tmp_path / "no" / "r.json")], capsys
     )
     assert "required" in run_error(["campaign", "run", "--region", "A"], capsys)
+
+
+def test_dataset_with_s0_outside_the_iso_bounds_is_refused(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from roadload import reference_document
+
+    doc = reference_document()
+    # Table 2's 114.38·10⁻⁶ m³, typed without its 10⁻⁶.
+    doc["regions"]["A"]["road_types"]["city"]["S0_mean"] = 114.38
+    whole = tmp_path / "regions.json"
+    whole.write_text(json.dumps(doc))
+    one = tmp_path / "A.json"
+    one.write_text(json.dumps(doc["regions"]["A"]))
+    out = tmp_path / "r.json"
+    for dataset in (["--dataset", str(whole), "--region", "A"], ["--dataset", str(one)]):
+        line = run_error(["campaign", "run", *dataset, *SMALL, "--out", str(out)], capsys)
+        assert line.startswith("roadload: error: region A, road_types.city: S0_mean 114.38 m³ ")
+        assert "ISO 8608 bounds 1e-08 to 0.524288 m³ (0.01 to 524288·10⁻⁶ m³" in line
+    assert not out.exists()
 
 
 def test_vehicle_file_is_used(tmp_path: Path, capsys) -> None:

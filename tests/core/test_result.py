@@ -320,10 +320,14 @@ def test_schema1_fixture_reads_and_round_trips(path: Path, tmp_path: Path) -> No
     m = doc["settings"]["virtual_customers"]
     assert r.population.usage.shape == (m, 15)
     out = r.to_dict()
-    # Every schema-1 key keeps its value (so its meaning); schema 2 only adds random_streams.
-    assert set(out) - set(doc) == {"random_streams"}
+    # Every schema-1 key keeps its value (so its meaning); schema 2 only adds random_streams
+    # and realised (derived from the draws), and settings declared since, at their defaults.
+    assert set(out) - set(doc) == {"random_streams", "realised"}
+    defaults = CampaignSettings().to_dict()
     for key, value in doc.items():
-        if key != "schema_version":
+        if key == "settings":
+            assert out[key] == defaults | value
+        elif key != "schema_version":
             assert out[key] == value, key
     for c in r.settings.criteria:
         np.testing.assert_array_equal(r.customers[c], np.asarray(doc["customers"][c]))

@@ -123,7 +123,9 @@ OLD_REQUIREMENTS = {
 
 
 def test_messages_derived_from_the_bounds_are_the_old_ones() -> None:
-    assert {s.name: s.info.requirement() for s in declared_settings()} == OLD_REQUIREMENTS
+    derived = {s.name: s.info.requirement() for s in declared_settings()}
+    # Settings declared since (the campaign variants) have no old message to keep.
+    assert {name: derived[name] for name in OLD_REQUIREMENTS} == OLD_REQUIREMENTS
 
 
 def _just_outside(info: SettingInfo) -> list[object]:

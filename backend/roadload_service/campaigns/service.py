@@ -31,7 +31,7 @@ from sqlalchemy.orm import Session, sessionmaker
 # Every table, so relationships and foreign keys to users, vehicles... resolve in a worker
 # process that imports nothing else of the service.
 import roadload_service.models  # noqa: F401
-from roadload import CampaignSettings
+from roadload import VEHICLE_FACTORS, CampaignSettings, effective_vehicle
 from roadload import Vehicle as CoreVehicle
 from roadload_service.campaigns.models import (
     Campaign,
@@ -245,7 +245,7 @@ def _create(
             surveyed_customers=dataset.surveyed_customers,
             has_survey_rows=dataset.survey_rows is not None,
         )
-        effective = base_vehicle.with_overrides(overrides) if overrides else base_vehicle
+        effective = effective_vehicle(base_vehicle, overrides, resolved)
     except (ValueError, TypeError) as exc:
         raise CampaignInputError(str(exc)) from None
     n = resolved.simulations_per_situation
@@ -359,7 +359,8 @@ def create_variant(
         Owner of the variant.
     vehicle_overrides : dict, optional
         Applied to ``vehicle_id``'s vehicle when given, else to the parent's *effective* vehicle
-        (its snapshot, parent overrides included), e.g. ``{"tyre_stiffness_factor": 1.25}``.
+        (its snapshot, parent overrides and vehicle factors included; the variant's vehicle
+        factor settings are then 1), e.g. ``{"tyre_stiffness_factor": 1.25}``.
     vehicle_id : int, optional
         Another vehicle to run the same roads with.
 
@@ -372,10 +373,14 @@ def create_variant(
     version = session.get(DatasetVersion, parent.dataset_version_id)
     if version is None:
         raise CampaignNotFoundError(f"campaign {campaign_id}: its dataset version is gone")
+    variant_settings = dict(parent.settings)
     if vehicle_id is not None:
         base = _base_vehicle(session, vehicle_id, owner_id)
     else:
         base = CoreVehicle.from_dict(parent.vehicle_snapshot)
+        # The snapshot has the parent's vehicle factors applied already: the variant keeps
+        # them in its vehicle and sets them to 1, so that they are not applied twice.
+        variant_settings.update(dict.fromkeys(VEHICLE_FACTORS, 1.0))
     n = int(parent.settings["simulations_per_situation"])
     return _create(
         session,
@@ -386,7 +391,7 @@ def create_variant(
         vehicle_id=vehicle_id if vehicle_id is not None else parent.vehicle_id,
         vehicle_overrides=vehicle_overrides,
         seed=int(parent.seed),
-        settings_overrides=parent.settings,
+        settings_overrides=variant_settings,
         chunk_size=math.ceil(n / parent.chunk_count),
         parent_id=parent.id,
         name=name,
