@@ -181,16 +181,36 @@ def delete_campaign(session: Session, settings: Settings, campaign_id: int) -> N
     forget_directory(directory)
 
 
+def roads_per_situation(doc: dict[str, Any]) -> int:
+    """Return k, the roads each simulated customer drove per situation, of a result document.
+
+    A result written before the setting existed (schema 1, or schema 2 without the key) drove
+    one road per situation: its draws are N × 15.
+    """
+    return int(doc["settings"].get("roads_per_situation", 1))
+
+
 def simulations_csv(doc: dict[str, Any]) -> str:
-    """Return one row per simulated profile (s, j): its draws and damage per criterion."""
+    """Return one row per simulated profile: its draws and damage per criterion.
+
+    With one road per situation (k = 1) a row is a pair (s, j) and the columns are ``s,
+    situation, road_type, payload, s0_m3, theta, speed_kmh, damage_<criterion>...``. With
+    ``roads_per_situation`` k > 1 a row is a road (s, j, road), ordered by s, j, then road,
+    and a ``road`` column (0..k−1) follows ``situation``: ``s0_m3`` and ``theta`` are that
+    road's draws, while ``speed_kmh`` (one mean speed per situation) and the ``damage_*``
+    columns (the situation's damage, the sum over its k roads; the damage of a single road is
+    not stored) repeat on the situation's k rows.
+    """
     criteria = list(doc["settings"]["criteria"])
     draws = doc["draws"]
+    k = roads_per_situation(doc)
     out = io.StringIO()
     writer = csv.writer(out, lineterminator="\n")
     writer.writerow(
         [
             "s",
             "situation",
+            *(["road"] if k > 1 else []),
             "road_type",
             "payload",
             "s0_m3",
@@ -201,18 +221,19 @@ def simulations_csv(doc: dict[str, Any]) -> str:
     )
     for s, row in enumerate(draws["S0"]):
         for j, sit in enumerate(SITUATIONS):
-            writer.writerow(
-                [
-                    s,
-                    j,
-                    sit.road_type,
-                    sit.payload,
-                    repr(float(row[j])),
-                    repr(float(draws["theta"][s][j])),
-                    repr(float(draws["speed_kmh"][s][j])),
-                    *(repr(float(doc["simulations"][c][s][j])) for c in criteria),
-                ]
-            )
+            shared = [
+                repr(float(draws["speed_kmh"][s][j])),
+                *(repr(float(doc["simulations"][c][s][j])) for c in criteria),
+            ]
+            if k == 1:
+                s0 = repr(float(row[j]))
+                theta = repr(float(draws["theta"][s][j]))
+                writer.writerow([s, j, sit.road_type, sit.payload, s0, theta, *shared])
+                continue
+            for r in range(k):
+                s0 = repr(float(row[j][r]))
+                theta = repr(float(draws["theta"][s][j][r]))
+                writer.writerow([s, j, r, sit.road_type, sit.payload, s0, theta, *shared])
     return out.getvalue()
 
 
@@ -238,7 +259,11 @@ def rank_simulations(
     total : int
         N × 15.
     items : list of dict
-        The members of ``SimulationOut``.
+        The members of ``SimulationOut``. With ``roads_per_situation`` k > 1 a profile (s, j)
+        is the situation's k roads, whose damages are summed: ``s0_m3`` and ``theta`` are then
+        road 0's draws (the road the drill-down's download gives without a ``road``
+        parameter) and ``roads`` lists every road's ``{road, s0_m3, theta}``; with k = 1 the
+        item has no ``roads`` member.
 
     Raises
     ------
@@ -253,21 +278,33 @@ def rank_simulations(
     # Stable sort on the negated damage: ties keep (s, j) order, so pages are reproducible.
     ranking = np.argsort(-flat, kind="stable") if order == "severity" else np.arange(flat.size)
     draws = doc["draws"]
+    roads = roads_per_situation(doc)
     items = []
-    for k in ranking[:limit]:
-        s, j = divmod(int(k), len(SITUATIONS))
-        items.append(
-            {
-                "s": s,
-                "situation": j,
-                "road_type": SITUATIONS[j].road_type,
-                "payload": SITUATIONS[j].payload,
-                "s0_m3": float(draws["S0"][s][j]),
-                "theta": float(draws["theta"][s][j]),
-                "speed_kmh": float(draws["speed_kmh"][s][j]),
-                "damage": float(flat[k]),
-            }
-        )
+    for index in ranking[:limit]:
+        s, j = divmod(int(index), len(SITUATIONS))
+        item: dict[str, Any] = {
+            "s": s,
+            "situation": j,
+            "road_type": SITUATIONS[j].road_type,
+            "payload": SITUATIONS[j].payload,
+            "speed_kmh": float(draws["speed_kmh"][s][j]),
+            "damage": float(flat[index]),
+        }
+        if roads == 1:
+            item["s0_m3"] = float(draws["S0"][s][j])
+            item["theta"] = float(draws["theta"][s][j])
+        else:
+            per_road = [
+                {
+                    "road": r,
+                    "s0_m3": float(draws["S0"][s][j][r]),
+                    "theta": float(draws["theta"][s][j][r]),
+                }
+                for r in range(roads)
+            ]
+            item["s0_m3"], item["theta"] = per_road[0]["s0_m3"], per_road[0]["theta"]
+            item["roads"] = per_road
+        items.append(item)
     return criterion, int(flat.size), items
 
 
@@ -289,9 +326,20 @@ class RoadFile:
 
 
 def road_file(
-    session: Session, settings: Settings, campaign: Campaign, s: int, j: int, fmt: str
+    session: Session,
+    settings: Settings,
+    campaign: Campaign,
+    s: int,
+    j: int,
+    fmt: str,
+    road: int = 0,
 ) -> RoadFile:
-    """Regenerate the road simulated customer ``s`` drove in situation ``j``.
+    """Regenerate road ``road`` that simulated customer ``s`` drove in situation ``j``.
+
+    With ``roads_per_situation`` k > 1 the customer drove k roads of L / k each in the
+    situation, numbered 0..k−1; the file name (``..._j{j}_r{road}_...``) and the OpenCRG
+    comment then name the road. With k = 1 the only road is 0 and the file is named as it was
+    before the setting existed.
 
     The profile is rebuilt from the campaign's own dataset version, settings and seed
     (`roadload.regenerate_road`), so it is the very profile the campaign simulated; nothing
@@ -306,7 +354,7 @@ def road_file(
     Raises
     ------
     CampaignNotFoundError
-        ``s`` or ``j`` out of range (there is no such profile).
+        ``s``, ``j`` or ``road`` out of range (there is no such profile).
     CampaignInputError
         Unknown format.
     CampaignStateError
@@ -327,6 +375,12 @@ def road_file(
         raise CampaignNotFoundError(f"campaign {campaign.id} has simulated customers 0..{n - 1}")
     if not 0 <= j < len(SITUATIONS):
         raise CampaignNotFoundError(f"situations are 0..{len(SITUATIONS) - 1}")
+    k = config.roads_per_situation
+    if not 0 <= road < k:
+        raise CampaignNotFoundError(
+            f"campaign {campaign.id} has roads 0..{k - 1} per situation "
+            f"(roads_per_situation {k}), not road {road}"
+        )
     version = session.get(DatasetVersion, campaign.dataset_version_id)
     if version is None:
         raise CampaignStateError(f"campaign {campaign.id}: its dataset version is gone")
@@ -335,16 +389,19 @@ def road_file(
     # streams of that release: rebuilt with those, it is still the very road it simulated.
     streams = int(result_document(settings, campaign).get("random_streams", 1))
     s0, theta, speed, profile = regenerate_road(
-        dataset, config, int(campaign.seed), s, j, streams=streams
+        dataset, config, int(campaign.seed), s, j, road=road, streams=streams
     )
     sit = SITUATIONS[j]
-    stem = f"campaign{campaign.id}_s{s}_j{j}_{sit.road_type}"
+    # k = 1 keeps the names and comments of before the setting: its one road needs no number.
+    road_tag = f"r{road}_" if k > 1 else ""
+    road_note = f", road {road} of {k} ({profile.length_m:g} m)" if k > 1 else ""
+    stem = f"campaign{campaign.id}_s{s}_j{j}_{road_tag}{sit.road_type}"
     if fmt == "csv":
         chunks = iter_profile_csv(profile.heights, profile.spatial_step_m)
         return RoadFile(f"{stem}.csv", "text/csv", chunks, s0, theta, speed)
     comment = (
         f"roadload campaign {campaign.id}, simulated customer {s}, situation {j} "
-        f"({sit.road_type}, payload {sit.payload}): S0 {s0:.6g} m3, theta {theta:.6g}, "
+        f"({sit.road_type}, payload {sit.payload}){road_note}: S0 {s0:.6g} m3, theta {theta:.6g}, "
         f"speed {speed:.6g} km/h, seed {int(campaign.seed)}"
     )
     chunks = iter_opencrg(profile.heights, profile.spatial_step_m, comment=comment)

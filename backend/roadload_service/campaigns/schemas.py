@@ -209,17 +209,38 @@ class CampaignList(BaseModel):
     offset: int
 
 
+class SimulationRoadOut(BaseModel):
+    """One of the k roads a simulated customer drove in a situation (k > 1): its draws."""
+
+    road: int = Field(description="Road index, 0..k−1: the `road` of the road download.")
+    s0_m3: float = Field(description="Drawn S0 of this road, m³.")
+    theta: float = Field(description="Drawn θ of this road.")
+
+
 class SimulationOut(BaseModel):
-    """One simulated profile: customer s in situation j, its draws and its damage."""
+    """One simulated profile: customer s in situation j, its draws and its damage.
+
+    With ``roads_per_situation`` k > 1 the profile is the situation's k roads of L / k each:
+    ``s0_m3`` and ``theta`` are road 0's (the road downloaded without a ``road`` parameter),
+    ``roads`` gives every road's, and ``damage`` is their sum. With k = 1 there is no
+    ``roads`` member (the response leaves it out).
+    """
 
     s: int = Field(description="Simulated-customer index, 0-based.")
     situation: int = Field(description="Situation index j, 0-based, road type major.")
     road_type: str
     payload: str
-    s0_m3: float
-    theta: float
-    speed_kmh: float
-    damage: float = Field(description="Pseudo-damage of the profile (length L).")
+    s0_m3: float = Field(description="Drawn S0, m³ (road 0's when k > 1).")
+    theta: float = Field(description="Drawn θ (road 0's when k > 1).")
+    speed_kmh: float = Field(description="Drawn mean speed, km/h (shared by the k roads).")
+    damage: float = Field(
+        description="Pseudo-damage of the profile (length L; with k > 1 the sum of its roads')."
+    )
+    roads: list[SimulationRoadOut] | None = Field(
+        None,
+        description="Only with roads_per_situation k > 1: the draws of each of the k roads, "
+        "by road index.",
+    )
 
 
 class SimulationList(BaseModel):

@@ -282,6 +282,14 @@ def _attachment(content: str, filename: str, media_type: str) -> Response:
 @router.get(
     "/campaigns/{campaign_id}/simulations.csv",
     summary="One row per simulated profile: s, situation, S0, θ, speed, damage per criterion.",
+    description=(
+        "Columns `s, situation, road_type, payload, s0_m3, theta, speed_kmh` and one "
+        "`damage_<criterion>` per criterion, a row per (s, situation). A campaign with "
+        "`roads_per_situation` k > 1 has a row per road (s, situation, road) instead, with a "
+        "`road` column (0..k−1) after `situation`: `s0_m3` and `theta` are the road's, "
+        "`speed_kmh` and the damages (the situation's, summed over its k roads) repeat on its "
+        "k rows. With k = 1 there is no `road` column."
+    ),
     responses={200: {"content": {"text/csv": {}}}},
 )
 def get_simulations_csv(
@@ -298,7 +306,15 @@ def get_simulations_csv(
 @router.get(
     "/campaigns/{campaign_id}/simulations",
     response_model=SimulationList,
+    # `roads` exists only for roads_per_situation > 1: a one-road campaign's items stay as
+    # they were (no other member of the list or its items is ever null).
+    response_model_exclude_none=True,
     summary="Simulated profiles ranked by damage (drill-down to the most severe customers).",
+    description=(
+        "One item per (s, situation). With `roads_per_situation` k > 1 the damage is the sum "
+        "over the situation's k roads, `s0_m3` and `theta` are road 0's and `roads` lists "
+        "every road's `{road, s0_m3, theta}` (absent when k = 1)."
+    ),
 )
 def list_simulations(
     campaign_id: int,
@@ -320,8 +336,23 @@ def list_simulations(
     )
 
 
+RoadIndex = Annotated[
+    int,
+    Query(
+        ge=0,
+        description="Which of the situation's roads_per_situation roads, 0..k−1 (404 beyond).",
+    ),
+]
+
+
 def _road(
-    campaign_id: int, s: int, j: int, fmt: str, session: SessionDep, settings: SettingsDep
+    campaign_id: int,
+    s: int,
+    j: int,
+    road: int,
+    fmt: str,
+    session: SessionDep,
+    settings: SettingsDep,
 ) -> Response:
     """Regenerate a road (in this worker thread) and stream its file.
 
@@ -334,41 +365,53 @@ def _road(
     with _service_errors():
         campaign = results.get_campaign(session, campaign_id)
         check_profile_size(settings, campaign.settings)
-        road = results.road_file(session, settings, campaign, s, j, fmt)
-    headers = _disposition(road.filename) | {
+        file = results.road_file(session, settings, campaign, s, j, fmt, road=road)
+    headers = _disposition(file.filename) | {
         # The draws behind the file, so a client can check it is the profile it drilled into.
-        "X-Roadload-S0-m3": repr(road.s0_m3),
-        "X-Roadload-Theta": repr(road.theta),
-        "X-Roadload-Speed-kmh": repr(road.speed_kmh),
+        "X-Roadload-S0-m3": repr(file.s0_m3),
+        "X-Roadload-Theta": repr(file.theta),
+        "X-Roadload-Speed-kmh": repr(file.speed_kmh),
     }
-    body = (chunk.encode() for chunk in road.chunks)
-    return StreamingResponse(body, media_type=road.media_type, headers=headers)
+    body = (chunk.encode() for chunk in file.chunks)
+    return StreamingResponse(body, media_type=file.media_type, headers=headers)
 
 
 @router.get(
     "/campaigns/{campaign_id}/simulations/{s}/situations/{j}/road.csv",
-    summary="The road simulated customer s drove in situation j, regenerated, as CSV "
-    "(409 unless the campaign succeeded).",
+    summary="The road simulated customer s drove in situation j (road `road` of its k), "
+    "regenerated, as CSV (409 unless the campaign succeeded).",
     responses={200: {"content": {"text/csv": {}}}},
 )
 def get_road_csv(
-    campaign_id: int, s: int, j: int, principal: Reader, session: SessionDep, settings: SettingsDep
+    campaign_id: int,
+    s: int,
+    j: int,
+    principal: Reader,
+    session: SessionDep,
+    settings: SettingsDep,
+    road: RoadIndex = 0,
 ) -> Response:
     """Regenerate the profile (``distance_m,height_m``) from the campaign's seed."""
-    return _road(campaign_id, s, j, "csv", session, settings)
+    return _road(campaign_id, s, j, road, "csv", session, settings)
 
 
 @router.get(
     "/campaigns/{campaign_id}/simulations/{s}/situations/{j}/road.crg",
-    summary="The road simulated customer s drove in situation j, regenerated, as OpenCRG "
-    "(409 unless the campaign succeeded).",
+    summary="The road simulated customer s drove in situation j (road `road` of its k), "
+    "regenerated, as OpenCRG (409 unless the campaign succeeded).",
     responses={200: {"content": {"text/plain": {}}}},
 )
 def get_road_crg(
-    campaign_id: int, s: int, j: int, principal: Reader, session: SessionDep, settings: SettingsDep
+    campaign_id: int,
+    s: int,
+    j: int,
+    principal: Reader,
+    session: SessionDep,
+    settings: SettingsDep,
+    road: RoadIndex = 0,
 ) -> Response:
     """Regenerate the profile as an ASAM OpenCRG ASCII file for an MBS tool."""
-    return _road(campaign_id, s, j, "crg", session, settings)
+    return _road(campaign_id, s, j, road, "crg", session, settings)
 
 
 # -- plots --------------------------------------------------------------------------------------

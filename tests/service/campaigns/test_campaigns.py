@@ -359,6 +359,32 @@ def test_variant_shares_seed_and_draws(
     )
 
 
+def test_variant_does_not_apply_the_parents_vehicle_factors_twice(
+    client: StrictClient, engineer: Actor
+) -> None:
+    # The parent's snapshot is its effective vehicle, factors included: a variant built on it
+    # keeps those values and sets its own factor settings to 1.
+    parent = create(client, engineer, tyre_stiffness_factor=1.25, sprung_mass_factor=0.9)
+    base = create(client, engineer)
+    assert parent["vehicle"]["tyre_stiffness_n_per_m"] == pytest.approx(
+        1.25 * base["vehicle"]["tyre_stiffness_n_per_m"], rel=1e-15
+    )
+    same = client.post(
+        f"{API}/campaigns/{parent['id']}/variants", json={}, headers=engineer.headers
+    ).json()
+    assert same["vehicle"] == parent["vehicle"]
+    assert same["settings"]["tyre_stiffness_factor"] == 1.0
+    assert same["settings"]["sprung_mass_factor"] == 1.0
+    stiffer = client.post(
+        f"{API}/campaigns/{parent['id']}/variants",
+        json={"vehicle_overrides": {"tyre_stiffness_factor": 1.25}},
+        headers=engineer.headers,
+    ).json()
+    assert stiffer["vehicle"]["tyre_stiffness_n_per_m"] == pytest.approx(
+        1.25 * parent["vehicle"]["tyre_stiffness_n_per_m"], rel=1e-15
+    )
+
+
 def test_drill_down_regenerates_the_simulated_road(
     client: StrictClient, engineer: Actor, run_inline: Callable[[int], None]
 ) -> None:
