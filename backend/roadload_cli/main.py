@@ -16,6 +16,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+from roadload_cli.inputs import load_dataset, progress_bar, read_json
 from roadload_cli.parsing import (
     EXIT_USAGE,
     CliError,
@@ -30,54 +31,6 @@ from roadload_cli.parsing import (
 
 
 # -- campaign run -----------------------------------------------------------------------------
-def _read_json(path: str, what: str) -> Any:
-    try:
-        return json.loads(Path(path).read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise CliError(f"{what} {path}: no such file") from None
-    except IsADirectoryError:
-        raise CliError(f"{what} {path}: is a directory") from None
-    except json.JSONDecodeError as exc:
-        raise CliError(f"{what} {path}: not valid JSON ({exc.msg}, line {exc.lineno})") from None
-    except UnicodeDecodeError:
-        raise CliError(f"{what} {path}: not a text file") from None
-
-
-def _load_dataset(args: argparse.Namespace) -> Any:
-    from roadload import RegionDataset, reference_region
-
-    if args.dataset:
-        doc = _read_json(args.dataset, "dataset")
-        if not isinstance(doc, dict):
-            raise CliError(f"dataset {args.dataset}: expected a JSON object")
-        # Either one region's object, or a whole reference-layout file with "regions".
-        if "regions" in doc:
-            regions = doc["regions"]
-            name = args.region or (next(iter(regions)) if len(regions) == 1 else None)
-            if name is None or name not in regions:
-                raise CliError(
-                    f"dataset {args.dataset}: choose --region among {', '.join(regions)}"
-                )
-            return RegionDataset.from_dict(name, regions[name], source=str(args.dataset))
-        name = args.region or str(doc.get("name", Path(args.dataset).stem))
-        return RegionDataset.from_dict(name, doc, source=str(args.dataset))
-    if not args.region:
-        raise CliError("give --region A|B (or --dataset FILE)")
-    return reference_region(args.region)
-
-
-def _progress(
-    total: int, quiet: bool, unit: str
-) -> tuple[Callable[[int], None], Callable[[], None]]:
-    from tqdm import tqdm
-
-    # disable=None: a bar on a terminal, nothing in pipes and CI logs.
-    bar = tqdm(
-        total=total, unit=unit, disable=True if quiet else None, file=sys.stderr, smoothing=0.1
-    )
-    return bar.update, bar.close
-
-
 class _PopulationBar:
     """The second bar of ``campaign run``: the population stage, once the simulations are done.
 
@@ -114,9 +67,9 @@ class _PopulationBar:
 def _cmd_campaign_run(args: argparse.Namespace) -> int:
     from roadload import DEFAULT_VEHICLE, N_SITUATIONS, Vehicle, run_campaign
 
-    dataset = _load_dataset(args)
+    dataset = load_dataset(args)
     vehicle = (
-        Vehicle.from_dict(_read_json(args.vehicle, "vehicle")) if args.vehicle else DEFAULT_VEHICLE
+        Vehicle.from_dict(read_json(args.vehicle, "vehicle")) if args.vehicle else DEFAULT_VEHICLE
     )
     # --tyre-stiffness-factor and the other vehicle factors are campaign settings now: their
     # flags come with the others, and run_campaign applies them to the vehicle.
@@ -125,7 +78,7 @@ def _cmd_campaign_run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if not out.parent.exists():
         raise CliError(f"--out {out}: directory {out.parent} does not exist")
-    update, close = _progress(
+    update, close = progress_bar(
         settings.simulations_per_situation * N_SITUATIONS, args.quiet, "profile"
     )
     population = _PopulationBar(args.quiet, close)

@@ -8,6 +8,7 @@ import os
 from pathlib import Path
 from typing import Any
 
+from roadload_cli.inputs import load_dataset, progress_bar, read_json
 from roadload_cli.parsing import (
     CliError,
     Parser,
@@ -28,7 +29,6 @@ def _cmd_study_run(args: argparse.Namespace) -> int:
         preset_factors,
         run_study,
     )
-    from roadload_cli.main import _load_dataset, _progress, _read_json
 
     try:
         factors = [f for name in args.preset for f in preset_factors(name)]
@@ -37,9 +37,9 @@ def _cmd_study_run(args: argparse.Namespace) -> int:
         raise CliError(str(exc)) from None
     if not factors:
         raise CliError("give at least one --factor NAME=LEVEL[,LEVEL...] or a --preset")
-    dataset = _load_dataset(args)
+    dataset = load_dataset(args)
     vehicle = (
-        Vehicle.from_dict(_read_json(args.vehicle, "vehicle")) if args.vehicle else DEFAULT_VEHICLE
+        Vehicle.from_dict(read_json(args.vehicle, "vehicle")) if args.vehicle else DEFAULT_VEHICLE
     )
     settings = settings_from_args(args)
     out = Path(args.out)
@@ -56,7 +56,7 @@ def _cmd_study_run(args: argparse.Namespace) -> int:
     # Planned first, so a bad level is refused before any simulation runs and the bar knows
     # its total.
     plan = plan_study(dataset, vehicle, settings, args.seed, factors)
-    update, close = _progress(plan.profiles(), args.quiet, "profile")
+    update, close = progress_bar(plan.profiles(), args.quiet, "profile")
     try:
         study = run_study(
             dataset,
