@@ -37,6 +37,7 @@ from roadload_service.measurements import sandbox
 from roadload_service.measurements import views as measurements_views
 from roadload_service.metrics import views as metrics_views
 from roadload_service.settings import Settings, get_settings
+from roadload_service.studies import views as studies_views
 from roadload_service.vehicles import views as vehicles_views
 
 API_PREFIX = "/api/v1"
@@ -53,6 +54,7 @@ ROUTERS: tuple[APIRouter, ...] = (
     jobs_views.router,
     estimations_views.router,
     estimations_views.regions_router,
+    studies_views.router,
 )
 """Routers included under `API_PREFIX`, in this order."""
 

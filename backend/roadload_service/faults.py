@@ -20,6 +20,10 @@ The points, in the order a campaign meets them:
     A worker started the aggregation (attempt counted) and has not written the result.
 ``estimation.mid_run``
     A worker started an estimation (attempt counted) and has not stored its result.
+``study.mid_chunk`` (detail: the chunk unit's index)
+    A worker started a study's chunk unit (attempt counted) and has not read its inputs.
+``study.mid_aggregate``
+    A worker started a study's aggregation (attempt counted) and has written no result.
 
 Outside the jobs:
 
@@ -49,6 +53,8 @@ POINTS = frozenset(
         "campaign.before_aggregate_send",
         "campaign.mid_aggregate",
         "estimation.mid_run",
+        "study.mid_chunk",
+        "study.mid_aggregate",
         "backup.between_database_and_files",
     }
 )

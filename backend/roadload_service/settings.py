@@ -67,6 +67,10 @@ class Settings(BaseSettings):
         422 at submission above it. Its memory is bounded whatever the size; this bounds its
         time, in the worker and in every comparison the API computes. The default, 3·10⁸, takes
         a million customers with up to about 250 simulated customers at 1000 replicates.
+    max_study_variants : int
+        Most variants of a sensitivity study, its baseline included (422 above it). Each
+        variant meets every campaign limit on its own; a simulating variant costs a campaign's
+        simulations, so this bounds a study's work to that many campaigns. Default: 40.
     max_active_jobs_per_user : int
         Queued or running jobs a user may have; one more is refused with 429. A comparison
         counts as one while the API computes it.
@@ -155,6 +159,7 @@ class Settings(BaseSettings):
     max_survey_rows: int = Field(default=100_000, gt=0)
     max_profile_samples: int = Field(default=4_000_000, gt=0)
     max_bootstrap_draws: int = Field(default=300_000_000, gt=0)
+    max_study_variants: int = Field(default=40, gt=0)
     max_active_jobs_per_user: int = Field(default=25, gt=0)
     login_rate_per_minute: int = Field(default=100, ge=0)
     submit_rate_per_minute: int = Field(default=120, ge=0)

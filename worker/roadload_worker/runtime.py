@@ -15,7 +15,8 @@ from sqlalchemy.orm import Session, sessionmaker
 
 # The job kinds the reaper walks register themselves on import.
 import roadload_service.campaigns.scheduled
-import roadload_service.estimations.scheduled  # noqa: F401
+import roadload_service.estimations.scheduled
+import roadload_service.studies.scheduled  # noqa: F401
 from roadload_service.db import create_db_engine, session_factory
 from roadload_service.jobs.kinds import reap
 from roadload_service.settings import get_settings

@@ -22,6 +22,7 @@ class JobKind(StrEnum):
     CAMPAIGN = "campaign"
     ESTIMATION = "estimation"
     AGGREGATION = "aggregation"
+    STUDY = "study"
 
 
 class JobStatus(StrEnum):

@@ -21,6 +21,8 @@ TASK_CHUNK = "roadload.campaign.chunk"
 TASK_AGGREGATE = "roadload.campaign.aggregate"
 TASK_REAP = "roadload.jobs.reap"
 TASK_ESTIMATION = "roadload.estimation.run"
+TASK_STUDY_CHUNK = "roadload.study.chunk"
+TASK_STUDY_AGGREGATE = "roadload.study.aggregate"
 
 TASK_ROUTES: dict[str, dict[str, str]] = {"roadload.*": {"queue": QUEUE}}
 """Routes shared by the producer and the worker app, so both agree on the queue."""

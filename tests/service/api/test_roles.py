@@ -118,6 +118,16 @@ ROLE_TABLE: dict[str, int] = {
     f"DELETE {V1}/comparisons/{{comparison_id}}": ENGINEER,
     f"GET {V1}/comparisons/{{comparison_id}}/plots/life": VIEWER,
     f"GET {V1}/comparisons/{{comparison_id}}/plots/quantile": VIEWER,
+    # Sensitivity studies (issue 13: roadload_service.studies.views).
+    f"POST {V1}/studies": ENGINEER,
+    f"GET {V1}/studies": VIEWER,
+    f"GET {V1}/studies/{{study_id}}": VIEWER,
+    f"DELETE {V1}/studies/{{study_id}}": ENGINEER,
+    f"POST {V1}/studies/{{study_id}}/cancel": ENGINEER,
+    f"GET {V1}/studies/{{study_id}}/results": VIEWER,
+    f"GET {V1}/studies/{{study_id}}/variants/{{index}}/results": VIEWER,
+    f"GET {V1}/studies/{{study_id}}/plots/tornado": VIEWER,
+    f"GET {V1}/studies/{{study_id}}/plots/quantile": VIEWER,
 }
 
 
