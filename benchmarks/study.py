@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import resource
 import subprocess
 import sys
 import tempfile
@@ -29,10 +30,15 @@ import time
 from pathlib import Path
 
 
-def _run(args: list[str]) -> float:
+def _run(args: list[str]) -> tuple[float, float]:
+    """Run one CLI command; return (wall s, CPU s of it and its worker processes)."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.perf_counter()
     subprocess.run([sys.executable, "-m", "roadload_cli.main", *args], check=True)
-    return time.perf_counter() - start
+    wall = time.perf_counter() - start
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return wall, cpu
 
 
 def main() -> None:
@@ -52,26 +58,35 @@ def main() -> None:
                 *("--profile-length-km", "1", "--out", str(out / "warm.json")),
             ]
         )
-        campaign_s = _run(
-            [
-                *("campaign", "run", *common, "--workers", str(opts.workers)),
-                *("--out", str(out / "campaign.json")),
-            ]
-        )
-        study_s = _run(
+        campaign = [
+            *("campaign", "run", *common, "--workers", str(opts.workers)),
+            *("--out", str(out / "campaign.json")),
+        ]
+        # The peer runs before and after the study, so that a change of the machine's load
+        # during the study shows as a spread between the two instead of hiding in the ratio.
+        first = _run(campaign)
+        study_s, study_cpu = _run(
             [
                 *("study", "run", *common, "--workers", str(opts.workers)),
                 *("--preset", "paper_assumptions", "--out", str(out / "study.json")),
             ]
         )
+        second = _run(campaign)
         doc = json.loads((out / "study.json").read_text(encoding="utf-8"))
+    campaign_s = (first[0] + second[0]) / 2
+    campaign_cpu = (first[1] + second[1]) / 2
     simulating = sum(1 for v in doc["plan"]["variants"][1:] if v["simulates"])
     budget = (1 + simulating) * campaign_s * 1.10
-    print(f"one campaign (region {opts.region}, --workers {opts.workers}): {campaign_s:.1f} s")
     print(
-        f"study, {len(doc['factors'])} variants of which {simulating} simulate: {study_s:.1f} s; "
-        f"budget (1 + {simulating}) x campaign + 10 % = {budget:.1f} s; "
-        f"study / budget = {study_s / budget:.2f}"
+        f"one campaign (region {opts.region}, --workers {opts.workers}): {first[0]:.1f} s before "
+        f"and {second[0]:.1f} s after the study, mean {campaign_s:.1f} s wall, "
+        f"{campaign_cpu:.1f} s CPU"
+    )
+    print(
+        f"study, {len(doc['factors'])} variants of which {simulating} simulate: {study_s:.1f} s "
+        f"wall, {study_cpu:.1f} s CPU; budget (1 + {simulating}) x campaign + 10 % = "
+        f"{budget:.1f} s wall; study / budget = {study_s / budget:.2f} wall, "
+        f"{study_cpu / ((1 + simulating) * campaign_cpu * 1.10):.2f} CPU"
     )
     criteria = doc["criteria"]
     print("| variant | " + " | ".join(f"{c}: D(0.99) / baseline [95 %]" for c in criteria) + " |")

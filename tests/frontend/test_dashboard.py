@@ -199,7 +199,15 @@ def test_sign_in_rejects_a_wrong_password_then_signs_in(session: Session) -> Non
     nav = page.get_by_role("navigation", name="Main")
     nav.wait_for()
     links = nav.get_by_role("link").all_inner_texts()
-    assert links == ["Campaigns", "Compare", "Regions", "Vehicles", "Measurements", "Admin"]
+    assert links == [
+        "Campaigns",
+        "Compare",
+        "Studies",
+        "Regions",
+        "Vehicles",
+        "Measurements",
+        "Admin",
+    ]
     # The sign-in survives a reload of the tab (cookie + the tab's CSRF token).
     page.reload()
     nav.wait_for()

@@ -67,10 +67,14 @@ def test_every_setting_has_its_form_field_and_no_field_is_unknown(schema: dict[s
     numeric = {n for n, p in settings.items() if _branch(p)["type"] in ("integer", "number")}
     in_form = (set(rows) - FORM_ONLY - set(BAND)) | {"band_per_m"}
     assert in_form == numeric | {"band_per_m"}
-    # The two that are not number inputs: the usage model's select, the criteria checkboxes.
-    assert set(settings) - numeric == {"band_per_m", "usage_model", "criteria"}
-    for option in _branch(settings["usage_model"])["enum"]:
-        assert f'h("option", {{ value: "{option}" }}, "{option}")' in source
+    # The ones that are not number inputs: the selects of the usage model and of the S0 law,
+    # the criteria checkboxes.
+    assert set(settings) - numeric == {"band_per_m", "usage_model", "s0_distribution", "criteria"}
+    for choice in ("usage_model", "s0_distribution"):
+        for option in _branch(settings[choice])["enum"] if "anyOf" in settings[choice] else (
+            settings[choice]["enum"]
+        ):
+            assert f'h("option", {{ value: "{option}" }}, "{option}")' in source
     criteria = re.findall(r'^\s*\["(\w+)", "[^"]*"\],$', source.split("CRITERIA = [", 1)[1], re.M)
     choices = _branch(settings["criteria"])["items"]["enum"]
     assert criteria[: len(choices)] == choices

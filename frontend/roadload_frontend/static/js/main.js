@@ -7,6 +7,7 @@ import * as compare from "./views/compare.js";
 import * as estimations from "./views/estimations.js";
 import * as measurements from "./views/measurements.js";
 import * as regions from "./views/regions.js";
+import * as studies from "./views/studies.js";
 import * as vehicles from "./views/vehicles.js";
 
 const main = document.getElementById("main");
@@ -18,6 +19,9 @@ const ROUTES = [
   [/^#\/campaigns\/new$/, campaigns.renderForm, "campaigns"],
   [/^#\/campaigns\/(\d+)$/, campaigns.renderDetail, "campaigns"],
   [/^#\/campaigns$/, campaigns.renderList, "campaigns"],
+  [/^#\/studies\/new$/, studies.renderForm, "studies"],
+  [/^#\/studies\/(\d+)$/, studies.renderDetail, "studies"],
+  [/^#\/studies$/, studies.renderList, "studies"],
   [/^#\/compare\/(\d+)$/, compare.renderComparison, "compare"],
   [/^#\/compare$/, compare.renderCompare, "compare"],
   [/^#\/regions\/(\d+)$/, regions.renderRegion, "regions"],
@@ -33,6 +37,7 @@ const ROUTES = [
 const SECTIONS = [
   ["campaigns", "Campaigns"],
   ["compare", "Compare"],
+  ["studies", "Studies"],
   ["regions", "Regions"],
   ["vehicles", "Vehicles"],
   ["measurements", "Measurements"],

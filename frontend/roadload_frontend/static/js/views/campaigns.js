@@ -8,6 +8,8 @@ export const CRITERIA = [
   ["sprung_acceleration", "body (sprung) acceleration"],
   ["unsprung_acceleration", "wheel (unsprung) acceleration"],
   ["suspension_travel", "suspension travel"],
+  ["tyre_force", "tyre force"],
+  ["suspension_force", "suspension force"],
 ];
 const ACTIVE = new Set(["queued", "running"]);
 
@@ -29,12 +31,24 @@ const ADVANCED_SETTINGS = [
   ["theta_min", "θ minimum", "θ drawn truncated below at it", 0.2, "float"],
   ["speed_min_kmh", "Minimum speed (km/h)", "speeds drawn truncated below at it", 5, "float"],
   ["usage_concentration", "Usage concentration α₀", "Dirichlet usage model", 20, "float"],
+  ["s0_scale", "S0 scale", "factor on every drawn S0", 1, "float"],
+  ["speed_scale", "Speed scale", "factor on every drawn mean speed", 1, "float"],
+  ["roads_per_situation", "Roads per situation k", "independent roads of L/k each; 1: one frozen road", 1, "int"],
+  ["tyre_envelope_m", "Tyre envelope (m)", "road averaged over this contact length; 0: point contact", 0, "float"],
   ["bootstrap_replicates", "Bootstrap replicates", "for the design-quantile interval", 1000, "int"],
   ["confidence_level", "Confidence level", "of that interval", 0.95, "float"],
   ["chunk_size", "Chunk size", "simulated customers per task; blank: the server's choice", "", "int"],
 ];
+// Factors on the vehicle's parameters, after the vehicle and its overrides.
+const VEHICLE_SETTINGS = [
+  ["tyre_stiffness_factor", "Tyre stiffness factor", "kt × this; 1.25 is the paper's stiffer tyre", 1, "float"],
+  ["sprung_mass_factor", "Sprung mass factor", "× the sprung mass of every payload", 1, "float"],
+  ["unsprung_mass_factor", "Unsprung mass factor", "× the unsprung mass", 1, "float"],
+  ["suspension_stiffness_factor", "Suspension stiffness factor", "× ks", 1, "float"],
+  ["suspension_damping_factor", "Suspension damping factor", "× cs", 1, "float"],
+];
 
-function statusText(c) {
+export function statusText(c) {
   const pct = `${Math.round(c.progress * 100)} %`;
   return ACTIVE.has(c.status) ? `${c.status}, ${pct}` : c.status;
 }
@@ -43,9 +57,14 @@ function label(c) {
   return c.name ? `#${c.id} ${c.name}` : `#${c.id} region ${c.region}`;
 }
 
-function vehicleSummary(c) {
+export function vehicleSummary(c) {
   const o = c.vehicle_overrides || {};
   const parts = Object.entries(o).map(([k, v]) => (k === "tyre_stiffness_factor" ? `kt × ${v}` : `${k} = ${v}`));
+  // The settings' vehicle factors apply after the overrides.
+  for (const [n, l] of VEHICLE_SETTINGS) {
+    const f = (c.settings || {})[n];
+    if (f !== undefined && f !== 1) parts.push(`${l.toLowerCase()} ${f}`);
+  }
   return (c.vehicle_id ? `vehicle #${c.vehicle_id}` : "default vehicle") + (parts.length ? `, ${parts.join(", ")}` : "");
 }
 
@@ -93,12 +112,13 @@ function numberInput(name, value, kind) {
   });
 }
 
-export async function renderForm(main, ctx) {
-  if (!ctx.canWrite) {
-    put(main, h("h1", {}, "New campaign"), h("p", {}, "Your role can view campaigns but not start them."));
-    return;
-  }
-  const [regions, vehicles] = await Promise.all([getAll("/regions"), getAll("/vehicles")]);
+/**
+ * The form's fields: inputs, campaign settings (paper's values prefilled), advanced settings.
+ * Shared with the study form (views/studies.js), whose baseline is a campaign's settings.
+ * Returns the three sections, `errors` (field name -> {input, error}, for `placeErrors`) and
+ * `loadVersions`, which fills the dataset versions of the chosen region.
+ */
+export function campaignFields(regions, vehicles) {
   const errors = {}; // field name -> {input, error}
   const add = (name, f) => {
     errors[name] = f;
@@ -126,7 +146,6 @@ export async function renderForm(main, ctx) {
     vehicles.map((v) => h("option", { value: v.id }, `${v.name} (#${v.id})`)),
   );
   const vehicleF = field("Vehicle", vehicleSel);
-  const tyreF = field("Tyre stiffness factor", numberInput("tyre_stiffness_factor", 1, "float"), "kt × this; 1.25 is the paper's stiffer tyre");
   const seedF = field("Seed", numberInput("seed", 1, "int"), "blank: random, recorded");
 
   const criteria = h(
@@ -151,37 +170,58 @@ export async function renderForm(main, ctx) {
     h("option", { value: "dirichlet" }, "dirichlet"),
     h("option", { value: "survey" }, "survey"),
   );
+  const s0Sel = h(
+    "select",
+    { name: "s0_distribution" },
+    h("option", { value: "normal" }, "normal"),
+    h("option", { value: "lognormal" }, "lognormal"),
+    h("option", { value: "gamma" }, "gamma"),
+  );
+  const inputs = h(
+    "fieldset",
+    {},
+    h("legend", {}, "Inputs"),
+    h("div", { class: "fields" }, add("name", nameIn), add("region_id", regionF), add("dataset_version_id", versionF), add("vehicle_id", vehicleF), add("seed", seedF)),
+  );
+  const campaign = h(
+    "fieldset",
+    {},
+    h("legend", {}, "Campaign"),
+    h("div", { class: "fields" }, MAIN_SETTINGS.map(([n, l, hint, d, k]) => add(n, field(l, numberInput(n, d, k), hint)))),
+    h("div", { class: "fields" }, VEHICLE_SETTINGS.map(([n, l, hint, d, k]) => add(n, field(l, numberInput(n, d, k), hint)))),
+    criteria,
+  );
+  const advanced = h(
+    "details",
+    {},
+    h("summary", {}, "Advanced settings"),
+    h(
+      "div",
+      { class: "fields" },
+      ADVANCED_SETTINGS.map(([n, l, hint, d, k]) => add(n, field(l, numberInput(n, d, k), hint))),
+      add("usage_model", field("Usage model", usageSel)),
+      add("s0_distribution", field("S0 distribution", s0Sel, "law of S0 with the table's mean and std")),
+    ),
+  );
+  return { errors, loadVersions, inputs, campaign, advanced };
+}
 
+export async function renderForm(main, ctx) {
+  if (!ctx.canWrite) {
+    put(main, h("h1", {}, "New campaign"), h("p", {}, "Your role can view campaigns but not start them."));
+    return;
+  }
+  const [regions, vehicles] = await Promise.all([getAll("/regions"), getAll("/vehicles")]);
+  const { errors, loadVersions, inputs, campaign, advanced } = campaignFields(regions, vehicles);
   const submitError = h("p", { class: "error", role: "alert" });
   const form = h(
     "form",
     { novalidate: true, "aria-labelledby": "form-title" },
     h("h1", { id: "form-title" }, "New campaign"),
     h("p", { class: "muted" }, "Prefilled with the settings of Fauriat et al. (2015); smaller N and L run faster."),
-    h(
-      "fieldset",
-      {},
-      h("legend", {}, "Inputs"),
-      h("div", { class: "fields" }, add("name", nameIn), add("region_id", regionF), add("dataset_version_id", versionF), add("vehicle_id", vehicleF), add("vehicle_overrides", tyreF), add("seed", seedF)),
-    ),
-    h(
-      "fieldset",
-      {},
-      h("legend", {}, "Campaign"),
-      h("div", { class: "fields" }, MAIN_SETTINGS.map(([n, l, hint, d, k]) => add(n, field(l, numberInput(n, d, k), hint)))),
-      criteria,
-    ),
-    h(
-      "details",
-      {},
-      h("summary", {}, "Advanced settings"),
-      h(
-        "div",
-        { class: "fields" },
-        ADVANCED_SETTINGS.map(([n, l, hint, d, k]) => add(n, field(l, numberInput(n, d, k), hint))),
-        add("usage_model", field("Usage model", usageSel)),
-      ),
-    ),
+    inputs,
+    campaign,
+    advanced,
     h("div", { class: "actions" }, h("button", { class: "primary", type: "submit" }, "Start campaign")),
     submitError,
   );
@@ -206,16 +246,15 @@ export async function renderForm(main, ctx) {
   await loadVersions();
 }
 
-function collect(form) {
+/** The POST /campaigns body of a form made of `campaignFields`. */
+export function collect(form) {
   const v = (name) => form.elements[name].value.trim();
   const number = (name) => (v(name) === "" ? undefined : Number(v(name)));
   const body = { name: v("name"), region_id: Number(v("region_id")) };
   if (v("dataset_version_id")) body.dataset_version_id = Number(v("dataset_version_id"));
   if (v("vehicle_id")) body.vehicle_id = Number(v("vehicle_id"));
-  const kt = number("tyre_stiffness_factor");
-  if (kt !== undefined && kt !== 1) body.vehicle_overrides = { tyre_stiffness_factor: kt };
   if (number("seed") !== undefined) body.seed = number("seed");
-  for (const [n] of [...MAIN_SETTINGS, ...ADVANCED_SETTINGS]) {
+  for (const [n] of [...MAIN_SETTINGS, ...VEHICLE_SETTINGS, ...ADVANCED_SETTINGS]) {
     if (n === "band_low" || n === "band_high") continue;
     if (number(n) !== undefined) body[n] = number(n);
   }
@@ -223,6 +262,7 @@ function collect(form) {
     body.band_per_m = [number("band_low"), number("band_high")];
   }
   if (v("usage_model")) body.usage_model = v("usage_model");
+  if (v("s0_distribution") !== "normal") body.s0_distribution = v("s0_distribution");
   body.criteria = [...form.querySelectorAll('input[name="criteria"]:checked')].map((c) => c.value);
   return body;
 }
