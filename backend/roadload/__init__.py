@@ -12,7 +12,11 @@ Identification
 Vehicle
     `QuarterCar`, `Vehicle`, `DEFAULT_VEHICLE`, `discretize`, `simulate`, `simulate_discrete`
 Damage
-    `pseudo_damage`, `rainflow_cycles`, `rainflow_matrix`, `turning_points`, `RainflowCounter`
+    `pseudo_damage`, `rainflow_cycles`, `rainflow_matrix`, `turning_points`, `RainflowCounter`,
+    `simulate_damage` (fused, with `RangeBins` / `RangeSpectrum` range spectra), `OUTPUT_UNITS`
+Spectral cross-check
+    `response_psd`, `spectral_moments`, `SpectralMoments`, `dirlik_damage`,
+    `tovo_benasciutti_damage`, `gamma_modulation_factor`, `expected_profile_damage`
 Campaign and population
     `CampaignSettings` (`declared_settings`, `SettingInfo`), `RegionDataset`, `reference_region`,
     `run_campaign`, `simulate_customers`, `build_result`, `CampaignResult`, `compare`
@@ -49,6 +53,13 @@ from roadload._datasets import (
     reference_document,
     reference_region,
     reference_region_names,
+)
+from roadload._fused import (
+    DEFAULT_RANGE_SPANS,
+    RangeBins,
+    RangeSpectrum,
+    default_range_bins,
+    simulate_damage,
 )
 from roadload._identification import (
     ProfileStatistics,
@@ -96,7 +107,10 @@ from roadload._profile_io import (
     write_profile_csv,
 )
 from roadload._quarter_car import (
+    ALL_OUTPUTS,
     DEFAULT_VEHICLE,
+    FORCE_OUTPUTS,
+    OUTPUT_UNITS,
     OUTPUTS,
     DiscreteModel,
     QuarterCar,
@@ -153,6 +167,16 @@ from roadload._situations import (
     ROAD_TYPES,
     SITUATIONS,
     Situation,
+)
+from roadload._spectral import (
+    SPECTRAL_METHODS,
+    SpectralMoments,
+    dirlik_damage,
+    expected_profile_damage,
+    gamma_modulation_factor,
+    response_psd,
+    spectral_moments,
+    tovo_benasciutti_damage,
 )
 from roadload._speed import SpeedModelError, draw_speeds
 from roadload._study import (
@@ -352,3 +376,24 @@ __all__ += [
     "variant_result",
 ]
 __all__ += ["VEHICLE_FACTORS"]
+# Spectral cross-check of the pseudo-damage (docs/spectral.md)
+__all__ += [
+    "SPECTRAL_METHODS",
+    "SpectralMoments",
+    "dirlik_damage",
+    "expected_profile_damage",
+    "gamma_modulation_factor",
+    "response_psd",
+    "spectral_moments",
+    "tovo_benasciutti_damage",
+]
+__all__ += [
+    "ALL_OUTPUTS",
+    "DEFAULT_RANGE_SPANS",
+    "FORCE_OUTPUTS",
+    "OUTPUT_UNITS",
+    "RangeBins",
+    "RangeSpectrum",
+    "default_range_bins",
+    "simulate_damage",
+]

@@ -103,7 +103,8 @@ class SimulationBlock:
         Simulated-customer indices s, increasing.
     damage : dict of str to numpy.ndarray, shape (n, 15)
         Pseudo-damage of L km of road per criterion and situation (the sum over the situation's
-        k roads of L / k each), (m/s²)^β for the accelerations, m^β for suspension travel.
+        k roads of L / k each), (m/s²)^β for the accelerations, m^β for suspension travel, N^β
+        for the forces.
     s0 : numpy.ndarray, shape (n, 15), or (n, 15, k) when ``roads_per_situation`` k > 1
         Drawn S0 behind every road (``s0_scale`` applied), m³.
     theta : numpy.ndarray, shape (n, 15), or (n, 15, k) when k > 1

@@ -5,7 +5,9 @@ damper, an unsprung mass on a point-contact tyre spring, driven by the road heig
 
 State ``x = [żs, żt, zs, zt]`` (m/s, m/s, m, m), input ``u`` = road height under the tyre (m),
 outputs ``y = [zs − zt, zs, z̈s, z̈t]`` (suspension travel m, body displacement m, body acceleration
-m/s², wheel acceleration m/s²), named by `OUTPUTS`.
+m/s², wheel acceleration m/s²), named by `OUTPUTS`, and two load outputs named by `FORCE_OUTPUTS`:
+the dynamic tyre force ``kt (u − zt)`` and the dynamic suspension force on the body
+``ks (zt − zs) + cs (żt − żs)`` (N; `ALL_OUTPUTS` is the six in this order).
 
 The campaign simulates ~1 500 profiles of 400 000 samples; `simulate_discrete` is that hot path: a
 compiled recursion over the samples that computes only the requested outputs.
@@ -39,12 +41,27 @@ OUTPUTS: Final[tuple[str, ...]] = (
 )
 """Output names, in the row order of the C and D matrices."""
 
+FORCE_OUTPUTS: Final[tuple[str, ...]] = ("tyre_force", "suspension_force")
+"""Load outputs, in the row order of `QuarterCar.force_matrices` (N).
+
+``tyre_force = kt (u − zt)``: the tyre's push on the wheel, positive up (tyre compressed).
+``suspension_force = ks (zt − zs) + cs (żt − żs)``: the spring and damper's push on the body,
+positive up (the wheel feels its opposite); by the body's equation of motion it equals ``ms z̈s``.
+Both are the dynamic parts: the coordinates are deviations from static equilibrium, so the static
+loads ``(ms + mt) g`` and ``ms g`` are not included and a constant road gives zero force.
+"""
+
+ALL_OUTPUTS: Final[tuple[str, ...]] = (*OUTPUTS, *FORCE_OUTPUTS)
+"""Every output `simulate_discrete` and ``simulate_damage`` know: `OUTPUTS`, then the forces."""
+
 OUTPUT_UNITS: Final[Mapping[str, str]] = types.MappingProxyType(
     {
         "suspension_travel": "m",
         "sprung_displacement": "m",
         "sprung_acceleration": "m/s²",
         "unsprung_acceleration": "m/s²",
+        "tyre_force": "N",
+        "suspension_force": "N",
     }
 )
 """Unit of each output."""
@@ -211,24 +228,54 @@ class QuarterCar:
         d = np.array([[0.0], [0.0], [0.0], [kt / mt]])
         return a, b, c, d
 
-    def frequency_response(self, f_hz: npt.ArrayLike) -> ComplexArray:
-        """Return the continuous frequency response of every output to the road height.
+    def force_matrices(self) -> tuple[FloatArray, FloatArray]:
+        """Return the output rows of the load outputs, ``y = C_f x + D_f u``.
+
+        Returns
+        -------
+        C_f : numpy.ndarray, shape (2, 4)
+            Rows in `FORCE_OUTPUTS` order, on the state ``x = [żs, żt, zs, zt]``: N·s/m and N/m.
+        D_f : numpy.ndarray, shape (2, 1)
+            Feed-through of the road height, N/m: kt for the tyre force, 0 for the suspension.
+
+        Notes
+        -----
+        ``tyre_force = kt (u − zt)`` and ``suspension_force = ks (zt − zs) + cs (żt − żs)``, the
+        force of the spring and damper on the body, positive up: the body's equation
+        ``ms z̈s = −cs (żs − żt) − ks (zs − zt)`` (see `state_space`) makes it ``ms z̈s``, and the
+        wheel's makes the tyre force ``ms z̈s + mt z̈t``. Written from the parameters directly,
+        not as masses times the acceleration rows, so that no division by a mass rounds them.
+        """
+        ks = self.suspension_stiffness_n_per_m
+        cs = self.suspension_damping_ns_per_m
+        kt = self.tyre_stiffness_n_per_m
+        c = np.array([[0.0, 0.0, 0.0, -kt], [-cs, cs, -ks, ks]])
+        d = np.array([[kt], [0.0]])
+        return c, d
+
+    def frequency_response(
+        self, f_hz: npt.ArrayLike, *, outputs: Sequence[str] = OUTPUTS
+    ) -> ComplexArray:
+        """Return the continuous frequency response of outputs to the road height.
 
         Parameters
         ----------
         f_hz : array_like, shape (n,)
             Frequencies, Hz (a scalar counts as one frequency).
+        outputs : sequence of str
+            Names from `ALL_OUTPUTS`, in the column order wanted (default the four `OUTPUTS`).
 
         Returns
         -------
-        numpy.ndarray of complex128, shape (n, 4)
-            ``H(j2πf)`` per output in `OUTPUTS` order: m/m for the displacements, (m/s²)/m for
-            the accelerations.
+        numpy.ndarray of complex128, shape (n, len(outputs))
+            ``H(j2πf)`` per output: m/m for the displacements, (m/s²)/m for the accelerations,
+            N/m for the forces.
 
         Notes
         -----
         ``H(s) = C (sI − A)⁻¹ B + D`` evaluated at ``s = j 2π f``.
         """
+        rows = _output_rows(outputs)
         f = np.atleast_1d(np.asarray(f_hz, dtype=np.float64))
         if f.ndim != 1 or not np.all(np.isfinite(f)):
             raise ValueError("frequencies must be a finite 1-D array, Hz")
@@ -237,7 +284,11 @@ class QuarterCar:
         resolvent = s[:, None, None] * np.eye(4) - a  # (n, 4, 4)
         rhs = np.broadcast_to(b.astype(np.complex128), (f.size, 4, 1))
         x = np.linalg.solve(resolvent, rhs)  # (n, 4, 1)
-        return np.asarray((c @ x)[:, :, 0] + d[:, 0], dtype=np.complex128)
+        h = (c @ x)[:, :, 0] + d[:, 0]
+        if any(r >= len(OUTPUTS) for r in rows):
+            cf, df = self.force_matrices()
+            h = np.concatenate([h, (cf @ x)[:, :, 0] + df[:, 0]], axis=1)
+        return np.asarray(h[:, rows], dtype=np.complex128)
 
     def modes(self) -> Modes:
         """Return the natural frequencies and damping ratios of the body and wheel-hop modes.
@@ -497,6 +548,11 @@ class DiscreteModel:
     state_shift : numpy.ndarray, shape (4,)
         Γ₂ of the FOH state change: the physical state is ``x[k] = ξ[k] + state_shift · u[k]``.
         Zero for ZOH, whose ξ is x itself.
+    force_c : numpy.ndarray, shape (2, 4), optional
+        Output rows of the `FORCE_OUTPUTS` on ξ (the continuous ``C_f``, N·s/m and N/m).
+    force_d : numpy.ndarray, shape (2,), optional
+        Their feed-through of ``u[k]``, N/m (``D_f + C_f Γ₂`` for FOH). `discretize` sets both;
+        a model built without them has only the four `OUTPUTS`.
 
     Notes
     -----
@@ -510,9 +566,15 @@ class DiscreteModel:
     dt: float
     hold: str
     state_shift: FloatArray = field(default_factory=lambda: np.zeros(4))
+    force_c: FloatArray | None = None
+    force_d: FloatArray | None = None
 
     def __post_init__(self) -> None:
         shapes = {"phi": (4, 4), "gamma": (4,), "c": (4, 4), "d": (4,), "state_shift": (4,)}
+        if (self.force_c is None) != (self.force_d is None):
+            raise ValueError("discrete model: give both force_c and force_d, or neither")
+        if self.force_c is not None:
+            shapes.update(force_c=(len(FORCE_OUTPUTS), 4), force_d=(len(FORCE_OUTPUTS),))
         for name, shape in shapes.items():
             value = _readonly(getattr(self, name))
             if value.shape != shape or not np.all(np.isfinite(value)):
@@ -552,12 +614,48 @@ class DiscreteModel:
     def _dc_gain(self) -> FloatArray:
         return _readonly(self.c @ self.equilibrium_state(1.0) + self.d)
 
-    def frequency_response(self, f_hz: npt.ArrayLike) -> ComplexArray:
-        """Return the frequency response of the sampled model, shape (n, 4).
+    @cached_property
+    def _force_dc_gain(self) -> FloatArray:
+        if self.force_c is None or self.force_d is None:
+            raise ValueError("this discrete model has no force rows (build it with discretize)")
+        return _readonly(self.force_c @ self.equilibrium_state(1.0) + self.force_d)
+
+    def output_matrices(
+        self, outputs: Sequence[str] = OUTPUTS
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Return the output rows, feed-throughs and steady-state gains of some outputs.
+
+        Parameters
+        ----------
+        outputs : sequence of str
+            Names from `ALL_OUTPUTS`, in the order wanted.
+
+        Returns
+        -------
+        c : numpy.ndarray, shape (m, 4)
+            Rows of ``y = c ξ + d u`` (rows of `c` and `force_c`, copied exactly).
+        d : numpy.ndarray, shape (m,)
+            Feed-throughs, output unit per metre.
+        dc_gain : numpy.ndarray, shape (m,)
+            Steady output per metre of constant road (see `dc_gain`).
+
+        Raises
+        ------
+        ValueError
+            Unknown or duplicate names, or a force asked of a model built without force rows.
+        """
+        return _output_matrices(self, _output_rows(outputs))
+
+    def frequency_response(
+        self, f_hz: npt.ArrayLike, *, outputs: Sequence[str] = OUTPUTS
+    ) -> ComplexArray:
+        """Return the frequency response of the sampled model, shape (n, len(outputs)).
 
         ``H_d = C (zI − Φ)⁻¹ Γ + D`` at ``z = exp(j 2π f dt)``: the exact steady-state gain and
-        phase of each output for a sampled sinusoidal road of frequency f (Hz).
+        phase of each output for a sampled sinusoidal road of frequency f (Hz). ``outputs`` are
+        names from `ALL_OUTPUTS` (default the four `OUTPUTS`; the forces in N/m).
         """
+        rows = _output_rows(outputs)
         f = np.atleast_1d(np.asarray(f_hz, dtype=np.float64))
         if f.ndim != 1 or not np.all(np.isfinite(f)):
             raise ValueError("frequencies must be a finite 1-D array, Hz")
@@ -565,7 +663,11 @@ class DiscreteModel:
         resolvent = z[:, None, None] * np.eye(4) - self.phi
         rhs = np.broadcast_to(self.gamma.astype(np.complex128)[:, None], (f.size, 4, 1))
         x = np.linalg.solve(resolvent, rhs)
-        return np.asarray((self.c @ x)[:, :, 0] + self.d, dtype=np.complex128)
+        h = (self.c @ x)[:, :, 0] + self.d
+        if any(r >= len(OUTPUTS) for r in rows):
+            cf, df, _ = _output_matrices(self, list(range(len(OUTPUTS), len(ALL_OUTPUTS))))
+            h = np.concatenate([h, (cf @ x)[:, :, 0] + df], axis=1)
+        return np.asarray(h[:, rows], dtype=np.complex128)
 
     @cached_property
     def _modal(self) -> _ModalForm | None:
@@ -648,17 +750,30 @@ def discretize(car: QuarterCar, dt: float, *, hold: str = "foh") -> DiscreteMode
     Zero-order hold. ``Φ = e^(AΔt)``, ``Γ = (Φ − I) A⁻¹ B`` (evaluated through the block
     exponential ``exp([[A, B], [0, 0]] Δt)``, which is the same and needs no inverse),
     ``C``, ``D`` unchanged.
+
+    The force rows (`QuarterCar.force_matrices`) are output rows like the others: ``C_f``
+    unchanged, ``D_f + C_f Γ₂`` for FOH, ``D_f`` for ZOH.
     """
     dt = _positive_number("dt", dt, owner="discretize")
     if hold not in HOLDS:
         raise ValueError(f"unknown hold {hold!r} (expected one of {', '.join(HOLDS)})")
     a, b, c, d = car.state_space()
+    cf, df = car.force_matrices()
     if hold == "zoh":
         block = np.zeros((5, 5))
         block[:4, :4] = a
         block[:4, 4:] = b
         em = scipy.linalg.expm(block * dt)
-        return DiscreteModel(phi=em[:4, :4], gamma=em[:4, 4], c=c, d=d[:, 0], dt=dt, hold="zoh")
+        return DiscreteModel(
+            phi=em[:4, :4],
+            gamma=em[:4, 4],
+            c=c,
+            d=d[:, 0],
+            dt=dt,
+            hold="zoh",
+            force_c=cf,
+            force_d=df[:, 0],
+        )
     block = np.zeros((6, 6))
     block[:4, :4] = a
     block[:4, 4:5] = b
@@ -675,6 +790,8 @@ def discretize(car: QuarterCar, dt: float, *, hold: str = "foh") -> DiscreteMode
         dt=dt,
         hold="foh",
         state_shift=gamma2,
+        force_c=cf,
+        force_d=df[:, 0] + cf @ gamma2,
     )
 
 
@@ -799,18 +916,72 @@ def _dense_kernel(
 
 
 def _output_rows(outputs: Sequence[str] | str) -> list[int]:
-    """Map output names to rows of C and D, validating them."""
+    """Map output names to indices in `ALL_OUTPUTS` (rows of C, then of the force rows)."""
     names = (outputs,) if isinstance(outputs, str) else tuple(outputs)
     if not names:
-        raise ValueError(f"no outputs requested (choose from {', '.join(OUTPUTS)})")
+        raise ValueError(f"no outputs requested (choose from {', '.join(ALL_OUTPUTS)})")
     rows = []
     for name in names:
-        if name not in OUTPUTS:
-            raise ValueError(f"unknown output {name!r} (expected one of {', '.join(OUTPUTS)})")
-        rows.append(OUTPUTS.index(name))
+        if name not in ALL_OUTPUTS:
+            raise ValueError(f"unknown output {name!r} (expected one of {', '.join(ALL_OUTPUTS)})")
+        rows.append(ALL_OUTPUTS.index(name))
     if len(set(rows)) != len(rows):
         raise ValueError(f"duplicate output names in {list(names)!r}")
     return rows
+
+
+def _output_matrices(
+    model: DiscreteModel, rows: Sequence[int]
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Return ``(c, d, dc_gain)`` of the outputs at indices ``rows`` of `ALL_OUTPUTS`.
+
+    The rows of the four `OUTPUTS` are copied from ``model.c``, ``model.d`` and the model's DC
+    gain, so a selection of them is exactly what indexing those arrays gives.
+    """
+    n = len(OUTPUTS)
+    if any(r >= n for r in rows) and model.force_c is None:
+        wanted = ", ".join(ALL_OUTPUTS[r] for r in rows if r >= n)
+        raise ValueError(
+            f"output(s) {wanted} need a model from discretize (this one has no force rows)"
+        )
+    c = np.empty((len(rows), 4))
+    d = np.empty(len(rows))
+    dc = np.empty(len(rows))
+    for i, r in enumerate(rows):
+        if r < n:
+            c[i], d[i], dc[i] = model.c[r], model.d[r], model._dc_gain[r]
+        else:
+            assert model.force_c is not None and model.force_d is not None  # checked above
+            k = r - n
+            c[i], d[i], dc[i] = model.force_c[k], model.force_d[k], model._force_dc_gain[k]
+    return c, d, dc
+
+
+def _kernel_rows(
+    model: DiscreteModel, rows: Sequence[int]
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Return the kernels' ``(cm, dm, dc_gain)`` for outputs ``rows``, padded to groups of four.
+
+    ``cm`` is in the coordinates the kernel runs in: ``C T`` when the model has its
+    block-diagonal form, C otherwise. The recursion kernels compute four outputs at most, so the
+    rows come in groups of four, zero-padded, and each group is transformed on its own as a
+    (4, 4) product: a selection of at most four outputs gets exactly the matrix it always had,
+    and `simulate_discrete` and ``simulate_damage`` get the same one for any selection.
+    """
+    c, d, dc = _output_matrices(model, rows)
+    m = len(rows)
+    size = 4 * -(-m // 4)
+    cm = np.zeros((size, 4))
+    dm = np.zeros(size)
+    dcp = np.zeros(size)
+    cm[:m] = c
+    dm[:m] = d
+    dcp[:m] = dc
+    modal = model._modal
+    if modal is not None:
+        for g in range(0, size, 4):
+            cm[g : g + 4] = cm[g : g + 4] @ modal.t
+    return cm, dm, dcp
 
 
 def _road_heights(heights: npt.ArrayLike) -> FloatArray:
@@ -838,7 +1009,8 @@ def simulate_discrete(
     u : array_like, shape (n,)
         Road height under the tyre at each sample, m (finite, non-empty).
     outputs : sequence of str
-        Names from `OUTPUTS`, in the column order wanted; only these are computed.
+        Names from `ALL_OUTPUTS`, in the column order wanted; only these are computed (the
+        forces need a model from `discretize`).
     x0 : array_like, shape (4,), optional
         Initial state in the model's ξ coordinates. Default: static equilibrium on ``u[0]``
         (see Notes).
@@ -863,20 +1035,19 @@ def simulate_discrete(
     height of the profile.
 
     The recursion is compiled (numba) and, when Φ has a well-conditioned block-diagonal form
-    (always for a quarter car with two distinct modes), runs in those coordinates.
+    (always for a quarter car with two distinct modes), runs in those coordinates. It computes
+    four outputs at most per run; more are computed four at a time by further runs of the same
+    recursion (identical states, so identical outputs).
     """
     rows = _output_rows(outputs)
     uu = _road_heights(u)
     m = len(rows)
-    cm = np.zeros((4, 4))
-    dm = np.zeros(4)
-    cm[:m] = model.c[rows]
-    dm[:m] = model.d[rows]
-    y_ref = np.zeros(4)
+    cm, dm, dc = _kernel_rows(model, rows)
+    y_ref = np.zeros(dm.size)
     if x0 is None:
         u_ref = float(uu[0])
         if math.isfinite(u_ref):
-            y_ref[:m] = model._dc_gain[rows] * u_ref
+            y_ref[:m] = dc[:m] * u_ref
         state = np.zeros(4)
     else:
         u_ref = 0.0
@@ -886,21 +1057,18 @@ def simulate_discrete(
     # Column-major: each output is contiguous, so rainflow reads it without a copy.
     out = np.empty((m, uu.size)).T
     modal = model._modal
-    if modal is not None:
-        finite = _modal_kernel(
-            modal.blocks,
-            modal.beta,
-            np.ascontiguousarray(cm @ modal.t),
-            dm,
-            m,
-            uu,
-            u_ref,
-            y_ref,
-            np.ascontiguousarray(modal.t_inv @ state),
-            out,
-        )
-    else:
-        finite = _dense_kernel(model.phi, model.gamma, cm, dm, m, uu, u_ref, y_ref, state, out)
+    finite = True
+    for g in range(0, m, 4):
+        # One group (the usual case) passes `out` itself: the kernel signature it always had.
+        cols = out if m <= 4 else out[:, g : g + 4]
+        k = min(4, m - g)
+        cg, dg, yg = cm[g : g + 4], dm[g : g + 4], y_ref[g : g + 4]
+        if modal is not None:
+            z0 = np.ascontiguousarray(modal.t_inv @ state)
+            ok = _modal_kernel(modal.blocks, modal.beta, cg, dg, k, uu, u_ref, yg, z0, cols)
+        else:
+            ok = _dense_kernel(model.phi, model.gamma, cg, dg, k, uu, u_ref, yg, state, cols)
+        finite = finite and ok
     if not finite or not math.isfinite(u_ref):
         first = int(np.flatnonzero(~np.isfinite(uu))[0])
         raise ValueError(f"road heights must be finite: sample {first} is {uu[first]!r}")
@@ -928,7 +1096,7 @@ def simulate(
     speed_m_s : float
         v, m/s (> 0). The sample interval is ``Δt = Δx / v``.
     outputs : sequence of str
-        Names from `OUTPUTS`.
+        Names from `ALL_OUTPUTS`.
     hold : {"foh", "zoh"}
         See `discretize`; keep the default first-order hold for load simulation.
 

@@ -209,7 +209,7 @@ class CampaignSettings:
         α₀ of the Dirichlet usage model.
     criteria : tuple of str
         Pseudo-damage criteria, a subset of sprung_acceleration, unsprung_acceleration,
-        suspension_travel.
+        suspension_travel, tyre_force, suspension_force.
     design_quantile : float
         Population quantile that sets the durability target.
     bootstrap_replicates : int

@@ -11,7 +11,15 @@ CRITERIA: Final[tuple[str, ...]] = (
     "sprung_acceleration",
     "unsprung_acceleration",
     "suspension_travel",
+    "tyre_force",
+    "suspension_force",
 )
+"""Pseudo-damage criteria a campaign can count, all quarter-car outputs.
+
+Their units are in ``roadload._quarter_car.OUTPUT_UNITS``; a criterion's damage is in its unit to
+the power β (N^β for the two forces). New ones go at the end: the first ones are the defaults and
+the dashboard's first checkboxes.
+"""
 DEFAULT_CRITERIA: Final[tuple[str, ...]] = ("sprung_acceleration", "unsprung_acceleration")
 
 

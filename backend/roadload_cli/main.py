@@ -237,8 +237,8 @@ def build_parser() -> argparse.ArgumentParser:
     cmp.add_argument(
         "--criterion",
         default=None,
-        help="sprung_acceleration, unsprung_acceleration or suspension_travel "
-        "[the first of the reference]",
+        help="sprung_acceleration, unsprung_acceleration, suspension_travel, tyre_force or "
+        "suspension_force [the first of the reference]",
     )
     cmp.add_argument("--json", default=None, help="also write the comparison as JSON here")
     cmp.set_defaults(func=_cmd_campaign_compare)
