@@ -113,8 +113,10 @@ OLD_REQUIREMENTS = {
     "speed_min_kmh": "a positive number",
     "usage_model": "one of dirichlet, survey",
     "usage_concentration": "a positive number",
+    # The two load criteria (tyre_force, suspension_force) extend the list of names.
     "criteria": (
-        "distinct names among sprung_acceleration, unsprung_acceleration, suspension_travel"
+        "distinct names among sprung_acceleration, unsprung_acceleration, suspension_travel, "
+        "tyre_force, suspension_force"
     ),
     "design_quantile": "a number strictly between 0 and 1",
     "bootstrap_replicates": "a whole number from 10 to 100000",
