@@ -318,11 +318,19 @@ from roadload._measurement import (
     Channel,
     ChannelMap,
     ChannelSpec,
+    CsvDialect,
     Measurement,
     MeasurementError,
+    guess_csv_dialect,
+    propose_channel_map,
     read_measurement,
+    to_si,
+    unit_from_name,
 )
 from roadload._measurement_extent import MeasurementExtent, measurement_extent
+
+# measurement intake guesses: dialect, units from names, a proposed channel map
+__all__ += ["CsvDialect", "guess_csv_dialect", "propose_channel_map", "to_si", "unit_from_name"]
 
 __all__ += ["MeasurementExtent", "measurement_extent"]
 # result.json schema 2: readable versions, streams, the per-customer sidecar (README, result.json)

@@ -17,6 +17,7 @@ import gc
 import io
 import math
 import os
+import re
 import sys
 import types
 from collections.abc import Iterator, Mapping, Sequence
@@ -37,11 +38,15 @@ __all__ = [
     "Channel",
     "ChannelMap",
     "ChannelSpec",
+    "CsvDialect",
     "Measurement",
     "MeasurementError",
     "RoleSignals",
+    "guess_csv_dialect",
+    "propose_channel_map",
     "read_measurement",
     "to_si",
+    "unit_from_name",
 ]
 
 FloatArray = npt.NDArray[np.float64]
@@ -144,6 +149,216 @@ def to_si(unit: str) -> tuple[Dimension, str, float]:
     if key in UNITS:
         return UNITS[key]
     raise _fail(f"unknown unit {unit!r} (known: {', '.join(UNITS)})")
+
+
+# ------------------------------------------------------------------------------------------
+# What a file's names and layout say without being told
+# ------------------------------------------------------------------------------------------
+
+# Suffix token (after "_", "-", "." or a blank, any case) -> spelling in UNITS. "_ms" is left
+# out on purpose: milliseconds for "time_ms", metres per second for "speed_ms"; a guess either
+# way would silently scale a channel by 1000 or 3.6.
+_UNIT_SUFFIXES: Final[Mapping[str, str]] = types.MappingProxyType(
+    {
+        "m": "m",
+        "cm": "cm",
+        "mm": "mm",
+        "mps": "m/s",
+        "kmh": "km/h",
+        "kph": "km/h",
+        "mps2": "m/s^2",
+        "ms2": "m/s^2",
+        "g": "g",
+        "s": "s",
+        "sec": "s",
+    }
+)
+# Spellings seen inside brackets beyond UNITS' own.
+_BRACKET_ALIASES: Final[Mapping[str, str]] = types.MappingProxyType(
+    {"m/s**2": "m/s^2", "m/sec^2": "m/s^2", "m/sec": "m/s", "kmh": "km/h", "sec": "s"}
+)
+# Unit spellings by lower case, for brackets written "[KM/H]" or "[M]"; "ms" and "m/s" differ
+# in more than case, so the fold loses nothing.
+_UNITS_LOWER: Final[Mapping[str, str]] = types.MappingProxyType(
+    {k.lower(): k for k in reversed(list(UNITS))}
+)
+_BRACKETED = re.compile(r"[\[(]([^\[\]()]+)[\])]\s*$")
+_SUFFIXED = re.compile(r"[_\-. ]([A-Za-z0-9]+)\s*$")
+
+
+def unit_from_name(name: str) -> str | None:
+    """Return the unit a channel's name carries, as a spelling of `UNITS`, or None.
+
+    Parameters
+    ----------
+    name : str
+        A channel name: a bracketed unit at its end (``"acc [m/s^2]"``, ``"speed (km/h)"``)
+        or a unit suffix (``"travel_mm"``, ``"speed_kmh"``, ``"acc_body_mps2"``,
+        ``"acc_wheel_g"``, ``"time_s"``).
+
+    Returns
+    -------
+    str or None
+        The unit (e.g. ``"mm"``, ``"km/h"``, ``"m/s^2"``), or None when the name carries none
+        this module knows. ``_ms`` is deliberately not read (milliseconds or m/s).
+    """
+    bracketed = _BRACKETED.search(name)
+    if bracketed is not None:
+        key = _normalise_unit(bracketed.group(1))
+        key = _BRACKET_ALIASES.get(key.lower(), key)
+        if key in UNITS:
+            return key
+        return _UNITS_LOWER.get(key.lower())
+    suffixed = _SUFFIXED.search(name)
+    if suffixed is not None and suffixed.start() > 0:
+        return _UNIT_SUFFIXES.get(suffixed.group(1).lower())
+    return None
+
+
+@dataclass(frozen=True)
+class CsvDialect:
+    r"""A CSV file's field separator and decimal mark, as `guess_csv_dialect` read them.
+
+    Attributes
+    ----------
+    delimiter : str
+        ``","``, ``";"``, ``"\t"`` or ``"|"``.
+    decimal : str
+        ``"."`` or ``","``.
+    columns : int
+        Fields per line with that delimiter (0 when nothing fitted: the defaults are returned).
+    """
+
+    delimiter: str
+    decimal: str
+    columns: int
+
+
+_DELIMITERS: Final[tuple[str, ...]] = (",", ";", "\t", "|")
+_GUESS_LINES: Final[int] = 64
+
+
+def _is_number(cell: str, decimal: str) -> bool:
+    t = cell.strip().strip('"')
+    if decimal == ",":
+        if "." in t:
+            return False  # "1.5" under a decimal comma would be a thousands mark: not a guess
+        t = t.replace(",", ".")
+    try:
+        float(t)
+    except ValueError:
+        return False
+    return True
+
+
+def guess_csv_dialect(head: bytes) -> CsvDialect:
+    """Guess a CSV file's delimiter and decimal mark from its first lines.
+
+    Parameters
+    ----------
+    head : bytes
+        The start of the file (a few kilobytes are plenty; a last, cut line is ignored).
+
+    Returns
+    -------
+    CsvDialect
+        The pair under which the header and every data line read have the same number of
+        fields (at least two) and the most data cells read as numbers; ties go to ``","``
+        then ``";"``, tab, ``"|"`` and to ``"."`` before ``","``. Nothing fitting gives
+        ``","`` and ``"."`` with ``columns=0``, and the reader then says what is wrong.
+
+    Notes
+    -----
+    A European spreadsheet export (``"time_s;speed_kmh"`` / ``"0,01;50,2"``) fits only
+    ``";"`` with ``","``: split on commas, its header has one field and its rows three. A row
+    of words right under the header (a units row) is left out of the count.
+    """
+    text = head.decode("utf-8-sig", errors="replace")
+    lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
+    if len(lines) > 2 and not head.endswith((b"\n", b"\r")):
+        lines = lines[:-1]  # the cut end of a longer file
+    lines = lines[:_GUESS_LINES]
+    best: tuple[int, int, int] | None = None
+    choice = CsvDialect(",", ".", 0)
+    for rank, delimiter in enumerate(_DELIMITERS):
+        if not lines:
+            break
+        width = len(lines[0].split(delimiter))
+        if width < 2 or any(len(ln.split(delimiter)) != width for ln in lines[1:]):
+            continue
+        for decimal in (".", ","):
+            if decimal == delimiter:
+                continue
+            rows = [ln.split(delimiter) for ln in lines[1:]]
+            if rows and not all(_is_number(c, decimal) for c in rows[0]):
+                rows = rows[1:]  # a units row
+            numbers = sum(_is_number(c, decimal) for row in rows for c in row)
+            # more numbers wins; then the earlier delimiter and the point (negated ranks)
+            score = (numbers, -rank, -(decimal == ","))
+            if best is None or score > best:
+                best = score
+                choice = CsvDialect(delimiter, decimal, width)
+    return choice
+
+
+# Words that mark a channel's role in common names, by role (compared on lower-cased name
+# parts). Acceleration roles need a body or wheel word: an "acc" alone is not placed.
+_ROLE_WORDS: Final[Mapping[str, tuple[str, ...]]] = types.MappingProxyType(
+    {
+        "time": ("time", "t", "timestamp", "zeit"),
+        "speed": ("speed", "velocity", "vel", "v", "geschwindigkeit", "vx"),
+        "suspension_travel": ("travel", "susp", "suspension", "stroke", "deflection", "weg"),
+        "sprung_displacement": ("displacement", "disp", "height"),
+        "sprung_acceleration": ("body", "sprung", "chassis", "aufbau", "zb"),
+        "unsprung_acceleration": ("wheel", "unsprung", "axle", "hub", "rad", "zw"),
+    }
+)
+
+
+def _words(name: str) -> set[str]:
+    base = _BRACKETED.sub("", name)
+    return {w for w in re.split(r"[^a-z0-9]+", base.lower()) if w}
+
+
+def propose_channel_map(channels: Sequence[Mapping[str, Any]]) -> dict[str, str]:
+    """Propose a role → channel map from channel names and units.
+
+    Parameters
+    ----------
+    channels : sequence of mapping
+        The channels of `Measurement.summary` (``name`` and ``dimension`` are used), time
+        channel excluded.
+
+    Returns
+    -------
+    dict
+        Role → channel name for each role one channel fits unambiguously: its dimension is the
+        role's (`ROLE_DIMENSIONS`) and its name holds one of the role's words (``speed``,
+        ``travel``, ``body``, ``wheel`` ...), or it is the only channel of that dimension
+        (speed, travel). Accelerations need a body or wheel word, "sprung"/"unsprung"
+        being the two the file must tell apart. A role two channels fit is left out, as is
+        ``time`` (the file's time base plays it). The JSON form `ChannelMap.parse` takes.
+    """
+    proposal: dict[str, str] = {}
+    used: set[str] = set()
+    by_dimension: dict[str | None, list[Mapping[str, Any]]] = {}
+    for ch in channels:
+        by_dimension.setdefault(ch.get("dimension"), []).append(ch)
+    for role in (*RESPONSE_ROLES[::-1], "speed"):
+        dimension = ROLE_DIMENSIONS[role]
+        fits = [
+            str(ch["name"])
+            for ch in by_dimension.get(dimension, [])
+            if _words(str(ch["name"])) & set(_ROLE_WORDS[role]) and ch["name"] not in used
+        ]
+        if not fits and role in ("speed", "suspension_travel"):
+            same = [str(ch["name"]) for ch in by_dimension.get(dimension, [])]
+            if len(same) == 1 and same[0] not in used:
+                fits = same
+        if len(fits) == 1:
+            proposal[role] = fits[0]
+            used.add(fits[0])
+    return {role: proposal[role] for role in ROLES if role in proposal}
 
 
 # ------------------------------------------------------------------------------------------
@@ -377,8 +592,11 @@ def _read_csv(
             rows = rows[1:]
     if not rows:
         raise _fail("no data rows after the header")
-    values = np.empty((len(rows), width))
     line_offset = 2 + (1 if any(units) else 0)
+    # A units row wins; a column it leaves blank (or a file without one) takes the unit its
+    # name carries ("travel_mm", "acc [m/s^2]"), so a named unit is never read as SI.
+    units = [u or (unit_from_name(name) or "") for name, u in zip(header, units, strict=True)]
+    values = np.empty((len(rows), width))
     for i, row in enumerate(rows):
         cells = row.split(delimiter)
         if len(cells) != width:
@@ -534,7 +752,7 @@ def _read_mdf(data: bytes, *, time_channel: str | None) -> Measurement:
     channels: dict[str, Channel] = {}
     for name, t, x, unit in signals:
         on_base = x[inside] if t is base else np.interp(time_s, t, x)
-        channels[name] = _make_channel(name, on_base, unit)
+        channels[name] = _make_channel(name, on_base, unit or unit_from_name(name) or "")
     return Measurement(_readonly(time_s), types.MappingProxyType(channels), None, "mdf", uniform)
 
 

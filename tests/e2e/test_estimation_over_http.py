@@ -127,7 +127,7 @@ def test_upload_estimate_accept_version_campaign(stack: Stack) -> None:
             _post(
                 http,
                 f"/regions/{region['id']}/versions/from-estimations",
-                json={"reason": "three city drives"},
+                json={"reason": "three city drives", "confirm": True},
             ),
             201,
             stack,

@@ -54,8 +54,13 @@ def setup(server: Server) -> dict[str, Any]:
     return {"region": made.json()}
 
 
+_SUPERSCRIPTS = str.maketrans("⁰¹²³⁴⁵⁶⁷⁸⁹⁻", "0123456789-")
+
+
 def _number(text: str) -> float:
-    return float(text.replace("−", "-"))
+    # engineering notation "5.659·10⁻⁵" as the dashboard writes it (ui.js sci/num)
+    mantissa, _, exponent = text.replace("−", "-").partition("·10")
+    return float(mantissa) * 10.0 ** int(exponent.translate(_SUPERSCRIPTS) or 0)
 
 
 def _cells(table: Any) -> dict[str, str]:
@@ -263,11 +268,22 @@ def test_admin_makes_a_version_from_accepted_estimations(
     button.click()  # no reason yet: refused before the API
     block.get_by_text("Say why the data changed.").wait_for()
     block.get_by_label("Reason for the new version").fill("first measured city road")
+    # One drive is below the drives-per-road-type minimum: the server's words on what would be
+    # stored are shown in a confirm dialog, and the version is built once confirmed (issue 15).
+    asked: list[str] = []
+
+    def confirm(dialog: Any) -> None:
+        asked.append(dialog.message)
+        dialog.accept()
+
+    page.once("dialog", confirm)
+    session.expect_error(409, f"/api/v1/regions/{region['id']}/versions/from-estimations")
     button.click()
     history = page.locator("#history")
     history.get_by_role("cell", name="first measured city road").wait_for()
     assert history.get_by_role("rowheader", name="v2").is_visible()
     page.locator("#from-estimations-status").get_by_text("Created v2").wait_for()
+    assert asked and "kept from version 1 for city: 1 drive, fewer than 5" in asked[0], asked
     # One drive is too few for a standard deviation: the page says which values were kept.
     note = page.locator("#from-estimations-evidence")
     note.get_by_text("city: S0_std, theta_std, speed_std kept from v1 (1 drive;").wait_for()
@@ -285,14 +301,17 @@ def test_admin_makes_a_version_from_accepted_estimations(
     # The new version is the one shown, and its diff against v1 is on the page.
     assert page.get_by_label("Dataset version").input_value() == "2"
     shown = page.locator("#road-table tbody tr", has=page.get_by_role("rowheader", name="city"))
+    # shown to 4 significant digits (issue 15): within half a unit of the 4th
     assert _number(shown.inner_text().split("\t")[1]) == pytest.approx(
-        city["S0_mean"] * 1e6, rel=1e-9
+        city["S0_mean"] * 1e6, rel=5e-4
     )
     diff = page.locator("#diff tbody tr")
     diff.first.wait_for()
     changed = {row.split("\t")[0]: row.split("\t")[2] for row in diff.all_inner_texts()}
-    assert _number(changed["road_types.city.S0_mean"]) == pytest.approx(city["S0_mean"])
-    assert all(k.startswith("road_types.city.") for k in changed), changed
+    # in the table's words and units, rounded as the table is (issue 15)
+    s0 = changed["city: S0 mean (10⁻⁶ m³)"]
+    assert _number(s0) == pytest.approx(city["S0_mean"] * 1e6, rel=5e-4)
+    assert all(k.startswith("city: ") for k in changed), changed
     _assert_labelled(page)
     screenshot(page, "region-from-estimations")
     session.check()

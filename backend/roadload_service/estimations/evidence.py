@@ -50,6 +50,13 @@ STDS = ("S0_std", "theta_std", "speed_std")
 
 
 # -- acceptance ---------------------------------------------------------------------------------
+class ConfirmationRequiredError(Exception):
+    """A request that would store weak evidence, sent without ``confirm``.
+
+    The message says exactly what would be stored (shown to the user, who may then confirm).
+    """
+
+
 def _accepted_others(session: Session, row: Estimation) -> list[Estimation]:
     if row.measurement_id is None:
         return []
@@ -74,7 +81,9 @@ def _evidence_of(source: Measurement | Estimation) -> dict[str, Any]:
     return {"region_id": source.region_id, "road_type": source.road_type}
 
 
-def accept_estimation(session: Session, row: Estimation, *, actor_id: int) -> Estimation:
+def accept_estimation(
+    session: Session, row: Estimation, *, actor_id: int, confirm: bool = False
+) -> Estimation:
     """Make a succeeded estimation the evidence of its measurement, replacing an earlier one.
 
     The estimation becomes evidence for its measurement's region and road type. An estimation
@@ -90,6 +99,8 @@ def accept_estimation(session: Session, row: Estimation, *, actor_id: int) -> Es
         The estimation to accept.
     actor_id : int
         Who accepts (owner or admin; the view checks).
+    confirm : bool, optional
+        Accept an estimation that found no θ modulation (θ infinite or missing) anyway.
 
     Returns
     -------
@@ -103,6 +114,8 @@ def accept_estimation(session: Session, row: Estimation, *, actor_id: int) -> Es
         accepted concurrently (retry: the retry replaces that one).
     EstimationInputError
         Its measurement is gone or has no region or road type.
+    ConfirmationRequiredError
+        θ is infinite or missing and ``confirm`` is false; nothing changed.
     """
     job = session.get(Job, row.job_id) if row.job_id is not None else None
     if job is None or job.status != JobStatus.SUCCEEDED.value:
@@ -121,6 +134,15 @@ def accept_estimation(session: Session, row: Estimation, *, actor_id: int) -> Es
         raise EstimationInputError(
             f"measurement {measurement.id} has no region or road type; set them with PATCH "
             f"/measurements/{measurement.id} first"
+        )
+    if not confirm and (row.theta is None or not math.isfinite(row.theta)):
+        region = session.get(Region, measurement.region_id)
+        where = f"region {region.name!r}" if region is not None else "its region"
+        raise ConfirmationRequiredError(
+            f"estimation {row.id} found no θ modulation ({_shown(row.theta)}): accepted, it "
+            f"is a {measurement.road_type} drive of {where} whose S0 and speed count towards "
+            f"the next version and whose θ does not (θ's mean and std for "
+            f"{measurement.road_type} come from the other drives, or stay as they are)"
         )
     replaced = _accepted_others(session, row)
     for earlier in replaced:
@@ -169,7 +191,8 @@ def accept_estimation(session: Session, row: Estimation, *, actor_id: int) -> Es
         measurement_id=measurement.id,
         **_evidence_of(measurement),
         s0_m3=row.s0_m3,
-        theta=row.theta,
+        # JSON has no ∞ (PostgreSQL refuses it): a θ without modulation is recorded as null
+        theta=row.theta if row.theta is not None and math.isfinite(row.theta) else None,
         mean_speed_kmh=row.mean_speed_kmh,
         replaces=[e.id for e in replaced],
     )
@@ -206,6 +229,10 @@ class RoadTypeEvidence:
     theta_drives: int
     values: dict[str, float] = field(default_factory=dict)
     kept: dict[str, str] = field(default_factory=dict)
+
+
+def _shown(theta: float | None) -> str:
+    return "no θ" if theta is None else f"θ = {theta:g}".replace("inf", "∞")
 
 
 def _mean(values: list[float]) -> float:
@@ -298,6 +325,35 @@ def _one_per_recording(
 
 
 # -- the version --------------------------------------------------------------------------------
+class InvalidDatasetError(EstimationInputError):
+    """The version the evidence would make is refused by the dataset checks."""
+
+
+def _kept_sentence(entry: dict[str, Any], report: EvidenceReport) -> str:
+    """Say what a road type would store: which statistics come from which version, and why."""
+    road = entry["road_type"]
+    ev = report.road_types.get(road)
+    stats = ", ".join(_STAT_WORDS[s] for s in entry["statistics"])
+    drives = ""
+    if ev is not None:
+        theta_only = entry["statistics"] == ["theta_std"]
+        n = ev.theta_drives if theta_only else ev.drives
+        what = ("drive" if n == 1 else "drives") + (" with a finite θ" if theta_only else "")
+        drives = f": {n} {what}, fewer than {report.min_drives_for_std}"
+        return f"{stats} kept from version {entry['from_version']} for {road}{drives}"
+    return f"{stats} kept from version {entry['from_version']} for {road} ({entry['reason']})"
+
+
+_STAT_WORDS = {
+    "S0_mean": "S0 mean",
+    "theta_mean": "θ mean",
+    "speed_mean": "speed mean",
+    "S0_std": "S0 std",
+    "theta_std": "θ std",
+    "speed_std": "speed std",
+}
+
+
 @dataclass
 class EvidenceReport:
     """What a version built from estimations took from them and what it kept, and why.
@@ -404,6 +460,7 @@ def version_from_estimations(
     *,
     actor_id: int,
     reason: str,
+    confirm: bool = False,
 ) -> tuple[DatasetVersion, EvidenceReport]:
     """Build the region's next dataset version from its accepted estimations, and commit.
 
@@ -413,6 +470,10 @@ def version_from_estimations(
     table, the surveyed customers and the survey rows are carried over from the latest
     version. The version's ``source`` names the estimations used and what was kept and why;
     the audit entry holds the full report.
+
+    A version that would keep any previous value (a road type below the drives-per-road-type
+    minimum, or without a finite θ) is built only with ``confirm``: without it
+    `ConfirmationRequiredError` says what would be stored, and nothing is.
 
     Returns
     -------
@@ -424,6 +485,10 @@ def version_from_estimations(
     EstimationInputError
         Nothing accepted for the region (or nothing with a finite θ), no version to carry the
         rest over from, or a resulting dataset the core refuses.
+    InvalidDatasetError
+        The resulting dataset is refused by the dataset checks (the core's `DatasetError`).
+    ConfirmationRequiredError
+        Values would be kept from the latest version and ``confirm`` is false.
     roadload_service.datasets.service.VersionConflictError
         A concurrent writer took the version number; retry.
     """
@@ -466,6 +531,11 @@ def version_from_estimations(
             {r.road_type for r in rows if r.road_type is not None} - set(evidence)
         ),
     )
+    if not confirm and report.kept():
+        raise ConfirmationRequiredError(
+            f"region {region.name!r}: the new version would store "
+            + "; ".join(_kept_sentence(entry, report) for entry in report.kept())
+        )
     per_type = "; ".join(
         f"{road}: {', '.join(str(i) for i in evidence[road].estimation_ids)}"
         for road in ROAD_TYPES
@@ -487,7 +557,11 @@ def version_from_estimations(
         )
     except ValueError as exc:  # roadload.DatasetError included
         session.rollback()
-        raise EstimationInputError(f"region {region.name!r}: {exc}") from None
+        text = str(exc)
+        # The dataset checks name the region themselves; say it once.
+        raise InvalidDatasetError(
+            text if region.name in text else f"region {region.name!r}: {text}"
+        ) from None
     record(
         session,
         actor_id,

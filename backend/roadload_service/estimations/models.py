@@ -13,6 +13,7 @@ from sqlalchemy import Boolean, CheckConstraint, ForeignKey, Index, String, fals
 from sqlalchemy.orm import Mapped, mapped_column
 
 from roadload import PAYLOADS, ROAD_TYPES
+from roadload_service.auth.models import username_of
 from roadload_service.db import Base, IdPrimaryKey, one_of, utcnow
 
 ACCEPTED_PER_MEASUREMENT_INDEX = "ux_estimations_accepted_measurement"
@@ -78,6 +79,7 @@ class Estimation(IdPrimaryKey, Base):
     profile_path: Mapped[str | None] = mapped_column(String(512))
     accepted_at: Mapped[datetime | None]
     accepted_by: Mapped[int | None] = mapped_column(ForeignKey("users.id", ondelete="RESTRICT"))
+    accepted_by_name: Mapped[str | None] = username_of(accepted_by)
     region_id: Mapped[int | None] = mapped_column(ForeignKey("regions.id", ondelete="RESTRICT"))
     road_type: Mapped[str | None] = mapped_column(String(16))
     created_at: Mapped[datetime] = mapped_column(default=utcnow)

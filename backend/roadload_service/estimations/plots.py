@@ -103,19 +103,23 @@ def psd_figure(heights: npt.NDArray[np.float64], step_m: float, s0_m3: float) ->
             "line": {"color": "#d62728", "dash": "dash"},
         }
     )
-    # Each class's letter inside its band, at the left edge where the bands are widest apart.
+    # Each class's letter inside its band, the letters side by side: the bands are 0.6 decades
+    # apart vertically, which on a PSD axis of ten decades or more put one column of letters
+    # on top of each other. Class k + 1 has 4 × the S0 of class k and Gd ∝ S0 n⁻², so moving
+    # each next letter to 2 × the frequency keeps all of them at one height, 0.3 decades apart
+    # in x (class A at 0.015 m⁻¹, H at 1.9 m⁻¹).
     label_n = PLOT_RANGE_PER_M[0] * 1.5
     annotations = [
         {
-            "x": float(np.log10(label_n)),
-            "y": float(np.log10(iso8608_psd(np.array([label_n]), mean)[0])),
+            "x": float(np.log10(label_n * 2.0**i)),
+            "y": float(np.log10(iso8608_psd(np.array([label_n * 2.0**i]), mean)[0])),
             "xref": "x",
             "yref": "y",
             "text": letter,
             "showarrow": False,
             "font": {"color": "rgba(90,90,90,0.8)"},
         }
-        for letter, mean in ISO_CLASS_GEOMETRIC_MEAN.items()
+        for i, (letter, mean) in enumerate(ISO_CLASS_GEOMETRIC_MEAN.items())
     ]
     layout = {
         "title": {"text": "Estimated road: displacement PSD"},

@@ -95,6 +95,7 @@ class EstimationOut(BaseModel):
     accepted: bool
     accepted_at: datetime | None
     accepted_by: int | None
+    accepted_by_name: str | None = Field(description="Who accepted it, by user name.")
     region_id: int | None = Field(description="Region it is evidence for, once accepted.")
     road_type: str | None = Field(description="Road type it is evidence for, once accepted.")
 
@@ -114,6 +115,24 @@ class FromEstimations(NulFreeModel):
     model_config = ConfigDict(extra="forbid")
 
     reason: str = Field(min_length=1, max_length=10_000, description="Why the data changed.")
+    confirm: bool = Field(
+        default=False,
+        description="Build even when values would be kept from the latest version (a road type "
+        "below the drives-per-road-type minimum); without it such a build is a 409 saying what "
+        "would be stored.",
+    )
+
+
+class AcceptEstimation(NulFreeModel):
+    """Optional body of ``POST /estimations/{id}/accept``."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    confirm: bool = Field(
+        default=False,
+        description="Accept an estimation that found no θ modulation anyway; without it such "
+        "an accept is a 409 saying what would be stored.",
+    )
 
 
 class KeptStatisticsOut(BaseModel):

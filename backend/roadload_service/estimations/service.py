@@ -204,6 +204,7 @@ def describe(row: Estimation, job: Job | None) -> dict[str, Any]:
         "accepted": row.accepted_at is not None,
         "accepted_at": row.accepted_at,
         "accepted_by": row.accepted_by,
+        "accepted_by_name": row.accepted_by_name,
         "region_id": row.region_id,
         "road_type": row.road_type,
     }

@@ -32,6 +32,7 @@ from roadload_service.datasets.service import (
 from roadload_service.estimations import evidence, plots, service
 from roadload_service.estimations.models import Estimation
 from roadload_service.estimations.schemas import (
+    AcceptEstimation,
     EstimationCreate,
     EstimationList,
     EstimationOut,
@@ -141,14 +142,36 @@ add_job_routes(
     response_model=EstimationOut,
     summary="Accept a succeeded estimation as evidence for its region and road type (owner or "
     "admin; 409 if already accepted or not succeeded).",
+    description=(
+        "An estimation that found no θ modulation (θ null) is accepted only with the body "
+        '`{"confirm": true}`: without it the answer is a 409 (`confirm_required: true`) whose '
+        "detail says what would be stored."
+    ),
 )
-def accept_estimation(estimation_id: int, principal: Writer, session: SessionDep) -> EstimationOut:
+def accept_estimation(
+    estimation_id: int,
+    principal: Writer,
+    session: SessionDep,
+    body: AcceptEstimation | None = None,
+) -> EstimationOut:
     """Record the estimation as evidence of its measurement's region and road type."""
     row = _get(session, estimation_id)
     owned_or_admin(principal, row.owner_id)
-    with _service_errors():
-        evidence.accept_estimation(session, row, actor_id=principal.user.id)
+    try:
+        with _service_errors():
+            evidence.accept_estimation(
+                session, row, actor_id=principal.user.id, confirm=body is not None and body.confirm
+            )
+    except evidence.ConfirmationRequiredError as exc:
+        raise _confirm_problem(exc) from exc
     return _out(session, estimation_id)
+
+
+def _confirm_problem(exc: evidence.ConfirmationRequiredError) -> ProblemError:
+    """409 naming what would be stored; the same request with ``confirm: true`` proceeds."""
+    return ProblemError(
+        409, str(exc), title="Confirmation needed", confirm_required=True, would_store=str(exc)
+    )
 
 
 @dataclass(frozen=True)
@@ -243,7 +266,9 @@ def plot_profile(profile: ProfileDep) -> dict[str, Any]:
         "`evidence.message` say which road types and statistics kept their previous values "
         "and why; the version's `source` names the estimations and ends with that message. "
         "The other road types, the usage table and the survey are carried over from the "
-        "latest version; 422 when the region has no accepted estimation."
+        "latest version; 422 when the region has no accepted estimation. A build that would "
+        "keep any previous value needs `confirm: true`: without it the answer is a 409 whose "
+        "detail says what would be stored."
     ),
 )
 def create_version_from_estimations(
@@ -256,8 +281,17 @@ def create_version_from_estimations(
         raise ProblemError(404, str(exc)) from exc
     try:
         version, report = evidence.version_from_estimations(
-            sub.session, sub.settings, region, actor_id=sub.user_id, reason=body.reason
+            sub.session,
+            sub.settings,
+            region,
+            actor_id=sub.user_id,
+            reason=body.reason,
+            confirm=body.confirm,
         )
+    except evidence.ConfirmationRequiredError as exc:
+        raise _confirm_problem(exc) from exc
+    except evidence.InvalidDatasetError as exc:
+        raise ProblemError(422, str(exc), title="Invalid dataset") from exc
     except service.EstimationInputError as exc:
         raise ProblemError(422, str(exc), title="Nothing to build a version from") from exc
     except VersionConflictError as exc:

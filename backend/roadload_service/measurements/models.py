@@ -9,6 +9,7 @@ from sqlalchemy import BigInteger, CheckConstraint, ForeignKey, Index, String, T
 from sqlalchemy.orm import Mapped, mapped_column
 
 from roadload import ROAD_TYPES
+from roadload_service.auth.models import username_of
 from roadload_service.db import Base, IdPrimaryKey, one_of, utcnow
 
 
@@ -27,6 +28,7 @@ class Measurement(IdPrimaryKey, Base):
     )
 
     owner_id: Mapped[int] = mapped_column(ForeignKey("users.id", ondelete="RESTRICT"))
+    owner_name: Mapped[str | None] = username_of(owner_id)
     original_filename: Mapped[str] = mapped_column(String(255))
     # Relative to the data directory, so the directory can move.
     stored_path: Mapped[str] = mapped_column(String(512))

@@ -11,15 +11,24 @@ never re-reads a large file inside a request.
 
 from __future__ import annotations
 
+import itertools
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from roadload import Channel, ChannelMap, MeasurementError, read_measurement
+from roadload import (
+    Channel,
+    ChannelMap,
+    MeasurementError,
+    guess_csv_dialect,
+    propose_channel_map,
+    read_measurement,
+    to_si,
+)
 from roadload import Measurement as CoreMeasurement
 from roadload_service.api.text import NUL, NUL_MESSAGE, find_nul
-from roadload_service.measurements.schemas import MeasurementMetadata
+from roadload_service.measurements.metadata import MeasurementMetadata
 
 _EMPTY = np.empty(0, dtype=np.float64)
 
@@ -31,6 +40,49 @@ def read_options(metadata: MeasurementMetadata) -> dict[str, Any]:
         "decimal": metadata.decimal,
         "sample_rate_hz": metadata.sample_rate_hz,
         "time_channel": metadata.time_channel,
+    }
+
+
+GUESS_BYTES = 64 * 1024
+"""How much of a CSV file its delimiter and decimal mark are guessed from."""
+
+
+def resolve_dialect(path: Path, options: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Fill a CSV upload's missing delimiter and decimal mark from its content.
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        The file (its first `GUESS_BYTES` are read).
+    options : dict
+        As returned by `read_options`; ``None`` for ``delimiter`` or ``decimal`` means "guess".
+
+    Returns
+    -------
+    options : dict
+        A copy with both set (what the row stores, so the estimation reads the file the same
+        way).
+    dialect : dict
+        ``{"delimiter", "decimal", "guessed": [...]}``: the pair used and which of the two
+        were guessed (the dashboard shows the guess and lets it be changed).
+    """
+    given = {k: options.get(k) for k in ("delimiter", "decimal")}
+    resolved = dict(options)
+    guessed = [k for k, v in given.items() if v is None]
+    if guessed:
+        with open(path, "rb") as fh:
+            guess = guess_csv_dialect(fh.read(GUESS_BYTES))
+        if given["delimiter"] is None:
+            # A given decimal comma rules out the guessed comma delimiter.
+            clash = given["decimal"] == guess.delimiter
+            resolved["delimiter"] = ";" if clash else guess.delimiter
+        if given["decimal"] is None:
+            delimiter = resolved["delimiter"]
+            resolved["decimal"] = "." if delimiter == "," else guess.decimal
+    return resolved, {
+        "delimiter": resolved["delimiter"],
+        "decimal": resolved["decimal"],
+        "guessed": guessed,
     }
 
 
@@ -188,3 +240,65 @@ def effective_channel_map(summary: dict[str, Any], stored: dict[str, Any] | None
     cmap = ChannelMap.parse(stored) if stored is not None else ChannelMap.default(measurement)
     cmap.validate(measurement)
     return cmap
+
+
+def proposed_channel_map(summary: dict[str, Any] | None) -> dict[str, Any] | None:
+    """Return the channel map the names and units of a parsed upload suggest, checked.
+
+    None when the summary is missing or the proposal would not pass `check_channel_map`
+    (no speed, or no response channel): a proposal that could not be stored is not offered.
+    """
+    if summary is None:
+        return None
+    proposal = propose_channel_map(summary["channels"])
+    try:
+        return check_channel_map(proposal, summary)
+    except MeasurementError:
+        return None
+
+
+def _envelope(n: int, values: np.ndarray[Any, np.dtype[np.float64]], buckets: int) -> np.ndarray:
+    """Return the sample indices of a min/max envelope: each bucket's lowest and highest."""
+    if n <= 2 * buckets:
+        return np.arange(n)
+    edges = np.linspace(0, n, buckets + 1).astype(np.int64)
+    picks: list[int] = []
+    for lo, hi in itertools.pairwise(edges):
+        part = values[lo:hi]
+        a, b = lo + int(np.argmin(part)), lo + int(np.argmax(part))
+        picks.extend(sorted((a, b)))
+    return np.unique(np.asarray(picks, dtype=np.int64))
+
+
+def preview(measurement: CoreMeasurement, buckets: int) -> dict[str, Any]:
+    """Return every channel thinned for a plot, in the units the file gave (before mapping).
+
+    Parameters
+    ----------
+    measurement : roadload.Measurement
+    buckets : int
+        Each channel keeps the lowest and the highest sample of this many equal spans of the
+        recording (so peaks survive the thinning, unlike every k-th sample).
+
+    Returns
+    -------
+    dict
+        ``{"channels": [{"name", "unit", "time_s": [...], "values": [...]}, ...]}``: values in
+        the file's own unit (``unit``, "" when none), time in s.
+    """
+    out = []
+    t = measurement.time_s
+    for name, channel in measurement.channels.items():
+        # back to the file's numbers: the reader scaled them to SI by the unit's factor
+        factor = to_si(channel.original_unit)[2] if channel.original_unit else 1.0
+        raw = np.asarray(channel.values) / factor
+        keep = _envelope(t.size, raw, buckets)
+        out.append(
+            {
+                "name": name,
+                "unit": channel.original_unit,
+                "time_s": [float(v) for v in t[keep]],
+                "values": [float(v) for v in raw[keep]],
+            }
+        )
+    return {"channels": out}

@@ -241,6 +241,7 @@ class ParserPool:
         file_format: str,
         options: dict[str, Any],
         limits: ParseLimits,
+        preview_buckets: int | None = None,
     ) -> dict[str, Any]:
         """Parse one stored upload in a child process and return its summary.
 
@@ -252,6 +253,10 @@ class ParserPool:
         options : dict
             The reader options (`roadload_service.measurements.parsing.read_options`).
         limits : ParseLimits
+        preview_buckets : int, optional
+            Also send the raw channels thinned to a min/max envelope of this many buckets
+            (`roadload_service.measurements.parsing.preview`), under the summary's
+            ``"preview"``.
 
         Returns
         -------
@@ -266,15 +271,21 @@ class ParserPool:
         """
         await self._acquire(time.monotonic() + limits.timeout_s, limits.concurrency)
         try:
-            return await self._run(path, file_format, options, limits)
+            return await self._run(path, file_format, options, limits, preview_buckets)
         finally:
             with self._lock:
                 self._active -= 1
 
     async def _run(
-        self, path: Path, file_format: str, options: dict[str, Any], limits: ParseLimits
+        self,
+        path: Path,
+        file_format: str,
+        options: dict[str, Any],
+        limits: ParseLimits,
+        preview_buckets: int | None = None,
     ) -> dict[str, Any]:
         request = {
+            "preview_buckets": preview_buckets,
             "path": str(path),
             "format": file_format,
             "options": options,
@@ -482,7 +493,11 @@ def _work(request: dict[str, Any]) -> dict[str, Any]:
     path = Path(request["path"])
     file_format: Literal["csv", "mdf"] = "mdf" if request["format"] == "mdf" else "csv"
     options: dict[str, Any] = request["options"]
+    dialect: dict[str, Any] | None = None
     try:
+        if file_format == "csv":
+            # Guessed here, in the bounded child: it reads the file's head.
+            options, dialect = parsing.resolve_dialect(path, options)
         with open(path, "rb") as fh:
             extent = measurement_extent(
                 fh,
@@ -509,7 +524,12 @@ def _work(request: dict[str, Any]) -> dict[str, Any]:
                     "complete": complete,
                 }
         measurement = parsing.read_file(path, file_format, options)
-        return {"status": "ok", "summary": measurement.summary()}
+        summary = measurement.summary()
+        if dialect is not None:
+            summary["csv"] = dialect
+        if request.get("preview_buckets"):
+            summary["preview"] = parsing.preview(measurement, int(request["preview_buckets"]))
+        return {"status": "ok", "summary": summary}
     except MemoryError:
         return {"status": "memory"}
     except MeasurementError as exc:

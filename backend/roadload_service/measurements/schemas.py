@@ -5,49 +5,11 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, computed_field
 
-from roadload import ROAD_TYPES
 from roadload_service.api.text import NulFreeModel
-
-RoadType = Literal["city", "country", "highway", "mountain", "off_road"]
-assert set(RoadType.__args__) == set(ROAD_TYPES)  # type: ignore[attr-defined]
-
-
-class MeasurementMetadata(NulFreeModel):
-    """The JSON ``metadata`` form field of an upload."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    region: str | int | None = Field(
-        default=None, description="Region name or id the measurement was recorded in."
-    )
-    road_type: RoadType | None = None
-    format: Literal["csv", "mdf"] | None = Field(
-        default=None, description="Defaults from the extension: .csv → csv, .mf4/.mdf → mdf."
-    )
-    notes: str = Field(default="", max_length=10_000)
-    # How to read the file (CSV only; MDF4 files carry their own time base and units).
-    delimiter: str = Field(
-        default=",", min_length=1, max_length=1, description="CSV field separator."
-    )
-    decimal: Literal[".", ","] = Field(default=".", description="CSV decimal mark.")
-    sample_rate_hz: float | None = Field(
-        default=None, gt=0, description="Sample rate of a CSV file without a time column, Hz."
-    )
-    time_channel: str | None = Field(
-        default=None,
-        max_length=255,
-        description="Time column of a CSV file (default: time, time_s, t or the first in s/ms).",
-    )
-    channel_map: dict[str, Any] | None = Field(
-        default=None,
-        description=(
-            'Role → channel, e.g. {"speed": "speed_kmh", "suspension_travel": '
-            '{"channel": "trav", "unit": "mm", "invert": true}}; checked '
-            "against the file's channels (422 when a channel is missing or of the wrong kind)."
-        ),
-    )
+from roadload_service.measurements.metadata import RoadType
+from roadload_service.measurements.parsing import proposed_channel_map
 
 
 class MeasurementPatch(NulFreeModel):
@@ -61,6 +23,10 @@ class MeasurementPatch(NulFreeModel):
     region: str | int | None = Field(default=None, description="Region name or id.")
     road_type: RoadType | None = None
     notes: str | None = Field(default=None, max_length=10_000)
+    channel_map_from: int | None = Field(
+        default=None,
+        description="Copy the channel map of this recording (checked against this file).",
+    )
 
 
 class ChannelOut(BaseModel):
@@ -70,6 +36,14 @@ class ChannelOut(BaseModel):
     unit: str
     original_unit: str
     dimension: str | None
+
+
+class DialectOut(BaseModel):
+    """How a CSV file was split: the delimiter and decimal mark used, and which were guessed."""
+
+    delimiter: str
+    decimal: str
+    guessed: list[Literal["delimiter", "decimal"]]
 
 
 class DetectedOut(BaseModel):
@@ -82,6 +56,7 @@ class DetectedOut(BaseModel):
     duration_s: float
     uniform: bool
     channels: list[ChannelOut]
+    csv: DialectOut | None = Field(default=None, description="CSV only (null for MDF4).")
 
 
 class MeasurementOut(BaseModel):
@@ -91,6 +66,7 @@ class MeasurementOut(BaseModel):
 
     id: int
     owner_id: int
+    owner_name: str | None = Field(description="The owner's user name.")
     original_filename: str
     sha256: str
     size_bytes: int
@@ -107,6 +83,16 @@ class MeasurementOut(BaseModel):
     )
     channel_map: dict[str, Any] | None
     created_at: datetime
+
+    @computed_field(  # type: ignore[prop-decorator]
+        description="Role → channel map the channel names and units suggest (null: none fits)."
+    )
+    @property
+    def proposed_channel_map(self) -> dict[str, Any] | None:
+        """Return the proposal of `parsing.proposed_channel_map` for the detected channels."""
+        if self.detected is None:
+            return None
+        return proposed_channel_map(self.detected.model_dump())
 
 
 class MeasurementList(BaseModel):

@@ -12,8 +12,8 @@ from sqlalchemy.orm import Session
 from roadload_service.audit.service import record
 from roadload_service.datasets.models import Region
 from roadload_service.measurements import storage
+from roadload_service.measurements.metadata import MeasurementMetadata
 from roadload_service.measurements.models import Measurement
-from roadload_service.measurements.schemas import MeasurementMetadata
 from roadload_service.queries import get_or_raise, page_of, where_given
 
 logger = logging.getLogger(__name__)

@@ -16,10 +16,10 @@ from roadload_service.api.errors import ProblemError, validation_errors
 from roadload_service.api.idempotency import fingerprint_of
 from roadload_service.auth.contexts import ReaderListing
 from roadload_service.auth.deps import DeferredIdempotencyDep, Reader, Writer, owned_or_admin
-from roadload_service.measurements import parsing, sandbox, service, storage
+from roadload_service.measurements import parsing, plots, sandbox, service, storage
+from roadload_service.measurements.metadata import MeasurementMetadata
 from roadload_service.measurements.schemas import (
     MeasurementList,
-    MeasurementMetadata,
     MeasurementOut,
     MeasurementPatch,
 )
@@ -90,6 +90,14 @@ def parse_limits(settings: Settings) -> sandbox.ParseLimits:
     )
 
 
+def _refused(exc: sandbox.ParseRefusedError, filename: str) -> ProblemError:
+    """Return the parser child's refusal as a problem naming the client's file."""
+    detail = exc.detail
+    if exc.title == "Unreadable measurement":
+        detail = parsing.message(MeasurementError(detail), filename)
+    return ProblemError(exc.status, detail, title=exc.title, headers=exc.headers, **exc.extra)
+
+
 async def _parse(
     upload: storage.StoredUpload, metadata: MeasurementMetadata, settings: Settings
 ) -> tuple[dict[str, Any], dict[str, Any], dict[str, Any] | None]:
@@ -107,12 +115,11 @@ async def _parse(
             upload.path, file_format, options, parse_limits(settings)
         )
     except sandbox.ParseRefusedError as exc:
-        detail = exc.detail
-        if exc.title == "Unreadable measurement":
-            detail = parsing.message(MeasurementError(detail), upload.original_filename)
-        raise ProblemError(
-            exc.status, detail, title=exc.title, headers=exc.headers, **exc.extra
-        ) from exc
+        raise _refused(exc, upload.original_filename) from exc
+    if "csv" in summary:
+        # What the row stores is what was used, guessed or given: the estimation re-reads the
+        # file with it.
+        options = {**options, **{k: summary["csv"][k] for k in ("delimiter", "decimal")}}
     cmap = None
     if metadata.channel_map is not None:
         try:
@@ -219,10 +226,43 @@ def _get(session: SessionDep, measurement_id: int) -> Any:
         raise ProblemError(404, str(exc)) from exc
 
 
+def _get_source(session: SessionDep, measurement_id: int) -> Any:
+    """Return the recording a map is copied from; its absence is the request's fault (422)."""
+    try:
+        return service.get_measurement(session, measurement_id)
+    except service.NotFoundError as exc:
+        raise ProblemError(422, f"no recording #{measurement_id} to copy a map from") from exc
+
+
 @router.get("/{measurement_id}", response_model=MeasurementOut, summary="One measurement.")
 def get_measurement(measurement_id: int, principal: Reader, session: SessionDep) -> MeasurementOut:
     """Return measurement ``measurement_id``."""
     return MeasurementOut.model_validate(_get(session, measurement_id))
+
+
+@router.get(
+    "/{measurement_id}/plots/raw",
+    summary="Plotly figure of the recording's raw channels (file units, thinned).",
+    description=(
+        "One panel per channel on a shared time axis, in the units the file gave, before any "
+        "channel map: a min/max envelope of 1000 spans a channel, so peaks survive. The file "
+        "is read again by the bounded parser process (the same limits as an upload)."
+    ),
+)
+async def plot_raw_channels(
+    measurement_id: int, principal: Reader, session: SessionDep, settings: SettingsDep
+) -> dict[str, Any]:
+    """Read the stored file in the parser child and return the thinned channels' figure."""
+    measurement = _get(session, measurement_id)
+    path = settings.data_dir / measurement.stored_path
+    options = measurement.read_options or {}
+    try:
+        summary = await sandbox.get_pool().parse(
+            path, measurement.format, options, parse_limits(settings), plots.PREVIEW_BUCKETS
+        )
+    except sandbox.ParseRefusedError as exc:
+        raise _refused(exc, measurement.original_filename) from exc
+    return plots.raw_channels_figure(summary["preview"], measurement.original_filename)
 
 
 @router.patch(
@@ -233,7 +273,8 @@ def get_measurement(measurement_id: int, principal: Reader, session: SessionDep)
         "Only the fields sent change. A `channel_map` is checked against the channels the "
         "upload's parsing found: a missing channel or one of the wrong kind (e.g. a length "
         "for the speed role) is a 422 and nothing changes; `null` removes the map (the "
-        "default channel names are then used)."
+        "default channel names are then used). `channel_map_from` copies the map of another "
+        "recording instead, checked against this file's channels the same way."
     ),
 )
 def update_measurement(
@@ -260,6 +301,37 @@ def update_measurement(
                 )
             except MeasurementError as exc:
                 raise ProblemError(422, str(exc), title="Invalid channel map") from exc
+    if "channel_map_from" in sent and body.channel_map_from is not None:
+        if "channel_map" in sent:
+            raise ProblemError(
+                422,
+                "give either a channel map or the recording to copy it from, not both",
+                title="Invalid channel map",
+            )
+        source = _get_source(session, body.channel_map_from)
+        if source.channel_map is None:
+            raise ProblemError(
+                422,
+                f"recording #{source.id} ({source.original_filename}) has no channel map to reuse",
+                title="Invalid channel map",
+            )
+        if measurement.summary is None:
+            raise ProblemError(
+                422,
+                f"recording #{measurement_id} was stored before uploads were parsed; upload it "
+                "again to give it a channel map",
+                title="Invalid channel map",
+            )
+        try:
+            changes["channel_map"] = parsing.check_channel_map(
+                source.channel_map, measurement.summary
+            )
+        except MeasurementError as exc:
+            raise ProblemError(
+                422,
+                f"the map of recording #{source.id} does not fit this file: {exc}",
+                title="Invalid channel map",
+            ) from exc
     if "region" in sent:
         try:
             changes["region_id"] = service.resolve_region(session, body.region)

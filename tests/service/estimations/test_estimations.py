@@ -130,7 +130,8 @@ def test_upload_estimate_accept_and_build_a_version(
 
     build = f"/api/v1/regions/{region['id']}/versions/from-estimations"
     assert_problem(client.post(build, json={"reason": "x"}, headers=engineer.headers), 403)
-    response = client.post(build, json={"reason": "two city drives"}, headers=admin.headers)
+    body = {"reason": "two city drives", "confirm": True}  # 2 < 5 drives: confirmed (issue 15)
+    response = client.post(build, json=body, headers=admin.headers)
     assert response.status_code == 201, response.text
     version = response.json()
     assert version["number"] == 2 and version["reason"] == "two city drives"

@@ -122,7 +122,8 @@ def test_three_estimations_of_one_upload_are_one_drive(
             )
 
     build = f"/api/v1/regions/{region['id']}/versions/from-estimations"
-    response = client.post(build, json={"reason": "one drive"}, headers=admin.headers)
+    body = {"reason": "one drive", "confirm": True}  # below the minimum: confirmed (issue 15)
+    response = client.post(build, json=body, headers=admin.headers)
     assert response.status_code == 201, response.text
     made = response.json()
     v1 = client.get(f"/api/v1/regions/{region['id']}/versions/1", headers=admin.headers).json()

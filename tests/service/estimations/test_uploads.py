@@ -173,8 +173,10 @@ def test_good_csv_reports_channels_units_rate_duration_and_stores_options(
         "time_channel": None,
     }
     assert body["channel_map"]["sprung_acceleration"] == {"channel": "acc_body", "invert": True}
-    # The same file read with the default options is not a recording: the options matter.
-    assert_problem(upload(client, engineer, content), 422)
+    # The same file read with the comma and point given is not a recording: the options
+    # matter (without them they are guessed: tests/service/measurements/test_guess.py).
+    wrong = {"delimiter": ",", "decimal": "."}
+    assert_problem(upload(client, engineer, content, metadata=wrong), 422)
 
 
 def test_mdf4_upload_brings_channels_onto_one_time_base(

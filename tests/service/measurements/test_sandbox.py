@@ -64,6 +64,8 @@ def _children() -> list[tuple[int, str]]:
 def test_the_summary_is_the_in_process_readers(tmp_path: Path) -> None:
     path = _csv(tmp_path / "drive.csv", 2000)
     expected = parsing.read_file(path, "csv", OPTIONS).summary()
+    # the child adds how it split the CSV (OPTIONS leave both to its guess)
+    expected["csv"] = {"delimiter": ",", "decimal": ".", "guessed": ["delimiter", "decimal"]}
     assert _parse(path) == expected
     assert _parse(path) == expected  # the next warm child answers the same
 

@@ -30,7 +30,10 @@ async function problem(response) {
     body = null;
   }
   const detail = (body && (body.detail || body.title)) || `${response.status} ${response.statusText}`;
-  return new ApiError(response.status, String(detail), (body && body.errors) || []);
+  const err = new ApiError(response.status, String(detail), (body && body.errors) || []);
+  // A guard's 409 asks to confirm: the same request with confirm: true then proceeds.
+  err.confirmRequired = Boolean(body && body.confirm_required);
+  return err;
 }
 
 function newKey() {

@@ -205,7 +205,7 @@ function evidenceBlock(e, mine, isAdmin, regionName) {
   const error = h("p", { class: "error", role: "alert" });
   const said = (x) =>
     x.accepted
-      ? `Accepted ${when(x.accepted_at)} by user #${x.accepted_by} as evidence for region ${x.region_id === null ? "–" : regionName[x.region_id] || `#${x.region_id}`}, road type ${x.road_type || "–"}.`
+      ? `Accepted ${when(x.accepted_at)} by ${x.accepted_by_name} as evidence for region ${x.region_id === null ? "–" : regionName[x.region_id] || `#${x.region_id}`}, road type ${x.road_type || "–"}.`
       : "Not accepted as evidence yet.";
   const state = h("p", { id: "accept-state" }, said(e));
   // For an admin, the way on: the region's page makes the next version from its evidence.
@@ -215,7 +215,7 @@ function evidenceBlock(e, mine, isAdmin, regionName) {
     showError(error, null);
     accept.disabled = true;
     try {
-      const done = await post(`/estimations/${e.id}/accept`);
+      const done = await confirmed((extra) => post(`/estimations/${e.id}/accept`, extra));
       state.textContent = said(done);
       onward.querySelector("a").href = `#/regions/${done.region_id}`;
       onward.hidden = !(isAdmin && done.region_id !== null);
@@ -230,4 +230,22 @@ function evidenceBlock(e, mine, isAdmin, regionName) {
   // One upload is one drive: the server un-accepts an earlier estimation of the same upload.
   const rule = accept ? h("p", { class: "hint" }, "One upload is one drive: accepting this estimation replaces any estimation of the same measurement accepted before.") : null;
   return h("section", { "aria-label": "Evidence" }, state, onward, rule, h("div", { class: "actions" }, accept), status, error);
+}
+
+/**
+ * Send a guarded request; when the server answers that it needs confirmation (weak evidence:
+ * no θ modulation, too few drives), show its words — what would be stored — in a confirm
+ * dialog and send it again with confirm: true if the user agrees. `send(extra)` posts the
+ * body merged with `extra`. Declining throws an error saying nothing was stored.
+ */
+export async function confirmed(send) {
+  try {
+    return await send(undefined);
+  } catch (err) {
+    if (!err.confirmRequired) throw err;
+    if (!confirm(`${err.message}.\n\nStore it anyway?`)) {
+      throw new Error("Not confirmed: nothing was stored.");
+    }
+    return send({ confirm: true });
+  }
 }

@@ -2,6 +2,7 @@
 // see what the server's readers found in it (channels, units, rate, duration), map its
 // channels to the filter's roles, and start road estimations from it.
 import { del, get, getAll, patch, post, upload } from "../api.js";
+import { plotBlock } from "../plots.js";
 import { announce, duration, field, h, nextId, num, put, sci, showError, table, when } from "../ui.js";
 
 const ROAD_TYPES = ["city", "country", "highway", "mountain", "off_road"];
@@ -32,6 +33,57 @@ const UNITS = {
   length: ["m", "cm", "mm"],
   acceleration: ["m/s²", "m/s^2", "m/s2", "g"],
 };
+
+// -- CSV dialect: the server's guess (roadload.guess_csv_dialect), previewed in the form --------
+
+const DELIMITERS = [",", ";", "\t", "|"];
+const DELIMITER_NAMES = { ",": "comma", ";": "semicolon", "\t": "tab", "|": "bar" };
+
+function isNumber(cell, decimal) {
+  let t = cell.trim().replace(/^"|"$/g, "");
+  if (decimal === ",") {
+    if (t.includes(".")) return false;
+    t = t.replace(",", ".");
+  }
+  return t !== "" && Number.isFinite(Number(t));
+}
+
+/**
+ * The delimiter and decimal mark under which the header and every line have the same number
+ * of fields (two or more) and the most cells read as numbers; ties go to the comma, then
+ * ";", tab, "|", and to the point. The same rule the server applies when the form leaves the
+ * choice to it, so what the form shows is what the upload will use.
+ */
+export function guessDialect(head, complete) {
+  let lines = head.split(/\r\n|\n|\r/).filter((l) => l.trim() && !l.trimStart().startsWith("#"));
+  if (lines.length > 2 && !complete) lines = lines.slice(0, -1);
+  lines = lines.slice(0, 64);
+  let best = null;
+  let choice = null;
+  DELIMITERS.forEach((delimiter, rank) => {
+    if (!lines.length) return;
+    const width = lines[0].split(delimiter).length;
+    if (width < 2 || lines.slice(1).some((l) => l.split(delimiter).length !== width)) return;
+    for (const decimal of [".", ","]) {
+      if (decimal === delimiter) continue;
+      let rows = lines.slice(1).map((l) => l.split(delimiter));
+      if (rows.length && !rows[0].every((c) => isNumber(c, decimal))) rows = rows.slice(1);
+      const numbers = rows.reduce((n, r) => n + r.filter((c) => isNumber(c, decimal)).length, 0);
+      const score = [numbers, -rank, decimal === "," ? -1 : 0];
+      if (!best || score[0] > best[0] || (score[0] === best[0] && (score[1] > best[1] || (score[1] === best[1] && score[2] > best[2])))) {
+        best = score;
+        choice = { delimiter, decimal };
+      }
+    }
+  });
+  return choice;
+}
+
+function dialectText(csv) {
+  const guessed = new Set(csv.guessed);
+  const part = (k, shown) => `${shown}${guessed.has(k) ? " (guessed from the file)" : " (as chosen)"}`;
+  return `delimiter ${part("delimiter", DELIMITER_NAMES[csv.delimiter] || JSON.stringify(csv.delimiter))}, decimal mark ${part("decimal", csv.decimal === "," ? "comma" : "point")}`;
+}
 
 function size(bytes) {
   if (bytes < 1024) return `${bytes} B`;
@@ -79,11 +131,33 @@ function uploadForm(ctx, regions) {
   const notes = field("Notes", h("input", { name: "notes", maxlength: 10000 }));
   // How to read a CSV file; MDF4 files carry their own time base and units.
   const reading = {
-    delimiter: field("CSV delimiter", h("input", { name: "delimiter", value: ",", maxlength: 1, size: 3 }), "one character, e.g. , ; or tab"),
-    decimal: field("Decimal mark", h("select", { name: "decimal" }, h("option", { value: "." }, ". (point)"), h("option", { value: "," }, ", (comma)"))),
+    delimiter: field(
+      "CSV delimiter",
+      h("select", { name: "delimiter" }, h("option", { value: "" }, "guess from the file"), DELIMITERS.map((d) => h("option", { value: d }, d === "\t" ? "tab" : `${DELIMITER_NAMES[d]} (${d})`))),
+      "guessed from the file unless chosen",
+    ),
+    decimal: field("Decimal mark", h("select", { name: "decimal" }, h("option", { value: "" }, "guess from the file"), h("option", { value: "." }, ". (point)"), h("option", { value: "," }, ", (comma)"))),
     time_channel: field("Time column", h("input", { name: "time_channel" }), "default: time, time_s, t or the first in s/ms"),
     sample_rate_hz: field("Sample rate (Hz)", h("input", { name: "sample_rate_hz", type: "number", min: "0", step: "any" }), "only for a CSV file without a time column"),
   };
+  // The guess for the chosen file, shown before the upload; choosing an option overrides it.
+  const guess = h("p", { class: "hint", id: "dialect-guess", role: "status" });
+  file.input.addEventListener("change", async () => {
+    guess.textContent = "";
+    const f = file.input.files[0];
+    if (!f || !/\.csv$/i.test(f.name)) return;
+    const chunk = 64 * 1024;
+    const head = await f.slice(0, chunk).text();
+    const g = guessDialect(head, f.size <= chunk);
+    if (!g) {
+      guess.textContent = "No delimiter fits every line: choose it under CSV reading options.";
+      return;
+    }
+    for (const [k, v] of Object.entries(g)) {
+      reading[k].input.options[0].textContent = `guess from the file: ${k === "delimiter" ? DELIMITER_NAMES[v] : v === "," ? "comma" : "point"}`;
+    }
+    guess.textContent = `Read as: ${DELIMITER_NAMES[g.delimiter]}-separated, decimal ${g.decimal === "," ? "comma" : "point"} (guessed; change under CSV reading options).`;
+  });
   const bar = h("progress", { max: "1", value: "0", "aria-label": "Upload progress", hidden: true });
   const error = h("p", { class: "error", role: "alert", id: "upload-error" });
   const button = h("button", { type: "submit", class: "primary" }, "Upload");
@@ -92,6 +166,7 @@ function uploadForm(ctx, regions) {
     { class: "panel", novalidate: true, "aria-labelledby": "upload-title" },
     h("h2", { id: "upload-title" }, "Upload a recording"),
     h("div", { class: "fields" }, file.wrap, region.wrap, road.wrap, notes.wrap),
+    guess,
     h("details", {}, h("summary", {}, "CSV reading options"), h("div", { class: "fields" }, Object.values(reading).map((f) => f.wrap))),
     h("div", { class: "actions" }, button, bar),
     error,
@@ -104,9 +179,9 @@ function uploadForm(ctx, regions) {
     const f = file.input.files[0];
     if (!f) return showError(file.error, { message: "Choose a file to upload." }, file.input);
     const metadata = { notes: notes.input.value };
-    const delimiter = reading.delimiter.input.value === "tab" ? "\t" : reading.delimiter.input.value;
-    if (delimiter && delimiter !== ",") metadata.delimiter = delimiter;
-    if (reading.decimal.input.value !== ".") metadata.decimal = reading.decimal.input.value;
+    // Left on "guess", the server guesses from the content (and says so with the recording).
+    if (reading.delimiter.input.value) metadata.delimiter = reading.delimiter.input.value;
+    if (reading.decimal.input.value) metadata.decimal = reading.decimal.input.value;
     if (reading.time_channel.input.value.trim()) metadata.time_channel = reading.time_channel.input.value.trim();
     if (reading.sample_rate_hz.input.value) metadata.sample_rate_hz = Number(reading.sample_rate_hz.input.value);
     if (region.input.value) metadata.region = region.input.value;
@@ -139,10 +214,11 @@ function uploadForm(ctx, regions) {
 }
 
 export async function renderDetail(main, ctx, id) {
-  const [m, regions, estimations] = await Promise.all([
+  const [m, regions, estimations, others] = await Promise.all([
     get(`/measurements/${id}`),
     getAll("/regions"),
     getAll("/estimations", { measurement_id: id }),
+    getAll("/measurements"),
   ]);
   const regionName = Object.fromEntries(regions.map((r) => [r.id, r.name]));
   const error = h("p", { class: "error", role: "alert" });
@@ -155,7 +231,7 @@ export async function renderDetail(main, ctx, id) {
     ["Region", m.region_id === null ? "–" : regionName[m.region_id] || `#${m.region_id}`],
     ["Road type", m.road_type || "–"],
     ["Notes", m.notes || "–"],
-    ["Uploaded", `${when(m.created_at)} by user #${m.owner_id}`],
+    ["Uploaded", `${when(m.created_at)} by ${m.owner_name}`],
   ];
   if (d) {
     rows.push(
@@ -164,6 +240,7 @@ export async function renderDetail(main, ctx, id) {
       ["Duration", `${num(d.duration_s, 5)} s (${duration(d.duration_s)})`],
       ["Time base", d.time_channel ? `channel ${d.time_channel}` : "from the sample rate"],
     );
+    if (d.csv) rows.push(["CSV reading", dialectText(d.csv)]);
   }
   const mine = ctx.canWrite && (ctx.isAdmin || ctx.me.id === m.owner_id);
   const remove = h("button", { type: "button", class: "danger" }, "Delete recording");
@@ -192,7 +269,9 @@ export async function renderDetail(main, ctx, id) {
           ),
         )
       : h("p", { class: "muted" }, "This recording was stored before uploads were parsed: no channels known."),
+    d ? plotBlock("Raw channels (file units, before mapping)", `/measurements/${m.id}/plots/raw`, `measurement-${m.id}-raw`) : null,
     d ? (mine ? mappingForm(ctx, m) : mappingTable(m)) : null,
+    d && mine ? reuseForm(ctx, m, others.filter((o) => o.id !== m.id && o.channel_map)) : null,
     estimationsBlock(ctx, m, estimations),
     h("p", {}, h("a", { href: "#/measurements" }, "All measurements")),
     mine ? remove : null,
@@ -209,16 +288,30 @@ function spec(value) {
   return { channel: value.channel || "", unit: value.unit || "", invert: Boolean(value.invert) };
 }
 
-/** What the map holds for each role: the stored map, else the default names the file has. */
+/**
+ * What the map holds for each role: the stored map; else the map the server proposes from
+ * the channel names and units; else the default names the file has. Time is the file's time
+ * base whenever nothing says otherwise.
+ */
 function initialMap(m) {
   const names = new Set(m.detected.channels.map((c) => c.name));
   if (m.detected.time_channel) names.add(m.detected.time_channel);
+  const proposed = m.proposed_channel_map;
   const out = {};
   for (const [role] of ROLES) {
     if (m.channel_map) out[role] = spec(m.channel_map[role]);
+    else if (proposed && role !== "time") out[role] = spec(proposed[role]);
+    else if (role === "time" && m.detected.time_channel) out[role] = spec(m.detected.time_channel);
     else out[role] = spec(names.has(DEFAULT_NAMES[role]) ? DEFAULT_NAMES[role] : "");
   }
   return out;
+}
+
+/** Where the form's preselection came from, in a sentence. */
+function mapOrigin(m) {
+  if (m.channel_map) return "As saved for this recording.";
+  if (m.proposed_channel_map) return "Proposed from the channel names and units (nothing saved yet): check it, then save.";
+  return "Nothing saved and nothing to propose: the default channel names are preselected where the file has them.";
 }
 
 function mappingTable(m) {
@@ -245,6 +338,32 @@ export function errorTarget(message) {
   // "missing channel …" are about the channel chosen.
   const aboutUnit = /^channel map: role '[a-z_]+'/.test(message) && /unit/.test(message);
   return { role: m[1], part: aboutUnit ? "unit" : "channel" };
+}
+
+/** "Reuse the map of recording #n": the server copies it, checked against this file. */
+function reuseForm(ctx, m, sources) {
+  if (!sources.length) return null;
+  const pick = field(
+    "Reuse the map of",
+    h("select", { name: "channel-map-from" }, sources.map((o) => h("option", { value: String(o.id) }, `recording #${o.id} (${o.original_filename})`))),
+    "copied and checked against this file's channels",
+  );
+  const button = h("button", { type: "submit" }, "Reuse map");
+  const form = h("form", { class: "row", novalidate: true, "aria-label": "Reuse another recording's channel map" }, pick.wrap, button);
+  form.addEventListener("submit", async (e) => {
+    e.preventDefault();
+    showError(pick.error, null, pick.input);
+    button.disabled = true;
+    try {
+      await patch(`/measurements/${m.id}`, { channel_map_from: Number(pick.input.value) });
+      announce(`Channel map of recording #${pick.input.value} reused`);
+      await renderDetail(document.getElementById("main"), ctx, m.id);
+    } catch (err) {
+      showError(pick.error, err, pick.input);
+      button.disabled = false;
+    }
+  });
+  return form;
 }
 
 function mappingForm(ctx, m) {
@@ -297,6 +416,7 @@ function mappingForm(ctx, m) {
       { class: "hint" },
       "Which file channel feeds each role of the filter. A unit given here replaces the file's own for that channel; invert flips its sign (suspension travel is extension positive).",
     ),
+    h("p", { id: "map-origin" }, mapOrigin(m)),
     h(
       "div",
       { class: "table-wrap" },

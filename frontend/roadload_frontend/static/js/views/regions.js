@@ -2,6 +2,7 @@
 // version history with diffs, import and export.
 import { API, get, getAll, request } from "../api.js";
 import { announce, download, field, h, num, put, showError, table, when } from "../ui.js";
+import { confirmed } from "./estimations.js";
 
 const ROAD_TYPES = ["city", "country", "highway", "mountain", "off_road"];
 const PAYLOADS = ["0%", "50%", "100%"];
@@ -37,6 +38,24 @@ function fromDisplay(value, scale) {
 function toDisplay(value, scale) {
   return String(Number((value * scale).toPrecision(10)));
 }
+// Shown in the tables: the 4 significant digits the paper's tables give (a drive's S0 is not
+// known better); the editor still starts from toDisplay's full value.
+const SHOWN_DIGITS = 4;
+function rounded(value, scale) {
+  return num(value * scale, SHOWN_DIGITS);
+}
+
+// A diff's field path in the tables' words and units: [label, scale] or null (shown as is).
+const ROAD_LABEL = Object.fromEntries(ROAD_COLUMNS.map(([k, t, s]) => [k, [t, s]]));
+export function diffField(path) {
+  const [group, a, b] = path.split(".");
+  if (group === "road_types" && ROAD_LABEL[b]) return [`${a}: ${ROAD_LABEL[b][0]}`, ROAD_LABEL[b][1]];
+  if (group === "usage_percent" && b !== undefined) return [`Usage ${a}, payload ${b} (%)`, 1];
+  return null;
+}
+function diffValue(value, scale) {
+  return typeof value === "number" ? rounded(value, scale) : JSON.stringify(value);
+}
 
 export async function renderRegion(main, ctx, id, opts = {}) {
   const region = await get(`/regions/${id}`);
@@ -68,8 +87,9 @@ function versionView(ctx, region, v, versions) {
   const editing = { on: false };
   const cell = (value, path, scale, labelText) => {
     const shown = toDisplay(value, scale);
-    const td = h("td", {}, shown);
-    inputs.push({ td, path, scale, original: shown, labelText });
+    const text = rounded(value, scale);
+    const td = h("td", { title: shown }, text);
+    inputs.push({ td, path, scale, original: shown, text, labelText });
     return td;
   };
   const roadTable = h(
@@ -189,7 +209,7 @@ function versionView(ctx, region, v, versions) {
   });
   cancel.addEventListener("click", () => {
     editing.on = false;
-    for (const item of inputs) put(item.td, item.original);
+    for (const item of inputs) put(item.td, item.text);
     edit.hidden = false;
     editForm.hidden = true;
     showError(totalError, null);
@@ -233,7 +253,7 @@ function versionView(ctx, region, v, versions) {
 }
 
 function historyBlock(regionId, versions, showNow = false) {
-  const rows = versions.map((v) => [`v${v.number}`, when(v.created_at), v.author_id === null ? "seed" : `user #${v.author_id}`, v.reason]);
+  const rows = versions.map((v) => [`v${v.number}`, when(v.created_at), v.author_id === null ? "seed" : v.author_name, v.reason]);
   const opts = () => versions.map((v) => h("option", { value: v.number }, `v${v.number}`));
   const a = h("select", {}, opts());
   const b = h("select", {}, opts());
@@ -252,7 +272,14 @@ function historyBlock(regionId, versions, showNow = false) {
         out,
         d.changes.length === 0
           ? h("p", {}, `v${d.from_number} and v${d.to_number} hold the same data.`)
-          : table(`From v${d.from_number} to v${d.to_number}`, ["Field", "Old", "New"], d.changes.map((c) => [c.field, JSON.stringify(c.old), JSON.stringify(c.new)])),
+          : table(
+              `From v${d.from_number} to v${d.to_number}`,
+              ["Field", "Old", "New"],
+              d.changes.map((c) => {
+                const [label, scale] = diffField(c.field) || [c.field, 1];
+                return [label, diffValue(c.old, scale), diffValue(c.new, scale)];
+              }),
+            ),
       );
     } catch (err) {
       showError(error, err);
@@ -314,7 +341,8 @@ function fromEstimationsBlock(ctx, region, accepted, made) {
     }
     button.disabled = true;
     try {
-      const made = await request("POST", `/regions/${region.id}/versions/from-estimations`, { json: { reason: reason.input.value.trim() } });
+      const json = { reason: reason.input.value.trim() };
+      const made = await confirmed((extra) => request("POST", `/regions/${region.id}/versions/from-estimations`, { json: { ...json, ...extra } }));
       announce(`Saved version ${made.number} from accepted estimations`);
       await renderRegion(document.getElementById("main"), ctx, region.id, { showDiff: true, made });
       document.getElementById("history").scrollIntoView();
