@@ -157,9 +157,7 @@ def iso_road(spec: EventSpec, settings: CampaignSettings) -> EventRoad:
     if m is None:
         raise EventError(f"event {spec.name}: {spec.road!r} is not CLASS[:length_km[:seed]]")
     letter = m[1].upper()
-    length_km = (
-        _positive(f"event {spec.name} road length", m[2]) if m[2] else DEFAULT_ISO_LENGTH_KM
-    )
+    length_km = _positive(f"event {spec.name} road length", m[2]) if m[2] else DEFAULT_ISO_LENGTH_KM
     if m[3]:
         try:
             seed = int(m[3])

@@ -35,9 +35,9 @@ class ScheduleError(ValueError):
     """A schedule's target or events cannot be matched (the message says why)."""
 
 
-def _check(target: npt.ArrayLike, per_lap: npt.ArrayLike, weights: npt.ArrayLike | None) -> tuple[
-    FloatArray, FloatArray, FloatArray
-]:
+def _check(
+    target: npt.ArrayLike, per_lap: npt.ArrayLike, weights: npt.ArrayLike | None
+) -> tuple[FloatArray, FloatArray, FloatArray]:
     t = np.asarray(target, dtype=np.float64)
     a = np.asarray(per_lap, dtype=np.float64)
     if t.ndim != 1 or t.size == 0:

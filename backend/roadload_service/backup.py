@@ -20,9 +20,10 @@ staging directories of a restore in progress.
 The files the jobs and uploads write are named by rows, relative to the data directory, in
 every ``*_path`` text column of the schema (`file_columns`): uploads
 (``measurements.stored_path``), survey arrays of dataset versions (``surveys/``), campaign
-chunks and results (``campaigns/<id>/chunks/*.npz``, ``campaigns/<id>/result.json``) and
-estimated profiles (``estimations/<id>.npz``). The signing key (``secret_key``) and any other
-file go along as they are.
+chunks and results (``campaigns/<id>/chunks/*.npz``, ``campaigns/<id>/result.json``),
+estimated profiles (``estimations/<id>.npz``) and studies (``studies/<id>/study.json``, named;
+its variants' chunks and results beside it go along as other files do). The signing key
+(``secret_key``) and any other file go along as they are.
 
 Consistency: `backup` takes the database snapshot first and reads, from that same snapshot,
 every file its rows name; then it copies exactly those files. A file that is gone by then

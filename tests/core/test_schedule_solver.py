@@ -18,9 +18,7 @@ from roadload._schedule_solver import (
 def _problem(seed: int, events: int, quantities: int) -> np.ndarray:
     rng = np.random.default_rng(seed)
     # Damages of very different magnitudes per quantity, as criteria at β = 3, 6, 9 are.
-    return rng.lognormal(0.0, 1.0, (events, quantities)) * 10.0 ** rng.integers(
-        -3, 9, quantities
-    )
+    return rng.lognormal(0.0, 1.0, (events, quantities)) * 10.0 ** rng.integers(-3, 9, quantities)
 
 
 @pytest.mark.parametrize("seed", range(5))

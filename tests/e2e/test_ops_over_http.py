@@ -3,7 +3,8 @@
 One stack per setup (``roadload api`` and a prefork ``roadload worker`` of two processes,
 `tests.e2e.conftest.launch`) writes every kind of job file through the HTTP API: a survey
 (``surveys/``), an upload (``measurements/``), an estimation's profile (``estimations/``), a
-campaign's chunks and result (``campaigns/<id>/``). Then:
+campaign's chunks and result (``campaigns/<id>/``), a study's variants and study.json
+(``studies/<id>/``). Then:
 
 * **metrics**: the API's ``/metrics`` (scrape token) and the worker's own listener report the
   attempts the pool processes counted (multiprocess mode), the job durations and empty queues;
@@ -154,9 +155,25 @@ def _write_every_kind(stack: Stack, http: httpx.Client) -> dict[str, Any]:
     campaign = _ok(
         http.post(f"{API}/campaigns", json={"region": "A", "seed": 3, **SMALL_CAMPAIGN}), 202, stack
     )
+    study = _ok(
+        http.post(
+            f"{API}/studies",
+            json={
+                "region": "A",
+                "seed": 3,
+                **SMALL_CAMPAIGN,
+                "factors": [{"name": "tyre_stiffness_factor", "levels": [1.25]}],
+            },
+        ),
+        202,
+        stack,
+    )
     done_campaign = _wait(stack, http, f"/campaigns/{campaign['id']}")
     _wait(stack, http, f"/estimations/{estimation['id']}")
+    _wait(stack, http, f"/studies/{study['id']}")
     return {
+        "study": f"{API}/studies/{study['id']}/results",
+        "variant": f"{API}/studies/{study['id']}/variants/1/results",
         "survey": f"{API}/regions/{region['id']}/versions/{version['number']}/survey",
         "profile": f"{API}/estimations/{estimation['id']}/profile",
         "result": f"{API}/campaigns/{campaign['id']}/results",
@@ -217,7 +234,7 @@ def test_metrics_and_an_online_backup_restored_elsewhere(setup: str, tmp_path: P
         source_dir = Path(stack.env["ROADLOAD_DATA_DIR"])
         named = _named_files(stack.env["ROADLOAD_DATABASE_URL"])
         kinds = {rel.split("/")[0] for rel in named}
-        assert kinds == {"surveys", "measurements", "estimations", "campaigns"}, named
+        assert kinds == {"surveys", "measurements", "estimations", "campaigns", "studies"}, named
         assert any(rel.endswith("result.json") for rel in named)
         assert sum("/chunks/" in rel for rel in named) == reads["chunks"]
 

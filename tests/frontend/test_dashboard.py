@@ -35,9 +35,10 @@ STATE: dict[str, Any] = {}
 
 
 def _js_exp(x: float) -> str:
-    """``x`` as the dashboard's ``Number.toExponential(2)`` writes it (``5.22e+9``)."""
-    mantissa, exponent = f"{x:.2e}".split("e")
-    return f"{mantissa}e{'+' if int(exponent) >= 0 else '-'}{abs(int(exponent))}"
+    """``x`` as the dashboard's ``sci`` writes it (``5.22·10⁹``), the server's notation."""
+    from roadload_service.campaigns.plots import engineering
+
+    return engineering(x)
 
 
 def _drawn_plots(page: Any, expected: int) -> list[dict[str, int]]:
@@ -207,6 +208,7 @@ def test_sign_in_rejects_a_wrong_password_then_signs_in(session: Session) -> Non
         "Vehicles",
         "Measurements",
         "Admin",
+        "Help",
     ]
     # The sign-in survives a reload of the tab (cookie + the tab's CSRF token).
     page.reload()
@@ -469,8 +471,8 @@ def test_admin_edits_a_usage_cell_and_saves_a_version(session: Session, server: 
     diff = page.locator("#diff tbody tr")
     diff.first.wait_for()
     assert diff.all_inner_texts() == [
-        "usage_percent.city.0%\t20.6\t21.6",
-        "usage_percent.city.50%\t21.2\t20.2",
+        "Usage city, payload 0% (%)\t20.6\t21.6",  # the table's words (issue 15)
+        "Usage city, payload 50% (%)\t21.2\t20.2",
     ]
     with server.admin_client() as http:
         v2 = http.get("/api/v1/regions/1/versions/2").json()

@@ -71,8 +71,10 @@ def test_every_setting_has_its_form_field_and_no_field_is_unknown(schema: dict[s
     # the criteria checkboxes.
     assert set(settings) - numeric == {"band_per_m", "usage_model", "s0_distribution", "criteria"}
     for choice in ("usage_model", "s0_distribution"):
-        for option in _branch(settings[choice])["enum"] if "anyOf" in settings[choice] else (
-            settings[choice]["enum"]
+        for option in (
+            _branch(settings[choice])["enum"]
+            if "anyOf" in settings[choice]
+            else (settings[choice]["enum"])
         ):
             assert f'h("option", {{ value: "{option}" }}, "{option}")' in source
     criteria = re.findall(r'^\s*\["(\w+)", "[^"]*"\],$', source.split("CRITERIA = [", 1)[1], re.M)

@@ -8,6 +8,7 @@ from typing import Any
 from sqlalchemy import ForeignKey, Index, String
 from sqlalchemy.orm import Mapped, mapped_column
 
+from roadload_service.auth.models import username_of
 from roadload_service.db import Base, IdPrimaryKey, utcnow
 
 
@@ -28,3 +29,4 @@ class AuditEntry(IdPrimaryKey, Base):
     object_id: Mapped[int | None]
     detail: Mapped[dict[str, Any]] = mapped_column(default=dict)
     at: Mapped[datetime] = mapped_column(default=utcnow)
+    actor_name: Mapped[str | None] = username_of(actor_id)

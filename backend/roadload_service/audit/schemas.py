@@ -5,7 +5,7 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Any
 
-from pydantic import BaseModel, ConfigDict
+from pydantic import BaseModel, ConfigDict, Field
 
 
 class AuditEntryOut(BaseModel):
@@ -15,6 +15,7 @@ class AuditEntryOut(BaseModel):
 
     id: int
     actor_id: int | None
+    actor_name: str | None = Field(description="The actor's user name; null for the system.")
     action: str
     object_type: str
     object_id: int | None

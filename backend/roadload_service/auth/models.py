@@ -4,9 +4,10 @@ from __future__ import annotations
 
 from datetime import datetime
 from enum import StrEnum
+from typing import Any
 
-from sqlalchemy import Boolean, CheckConstraint, ForeignKey, Index, Integer, String
-from sqlalchemy.orm import Mapped, mapped_column
+from sqlalchemy import Boolean, CheckConstraint, ForeignKey, Index, Integer, String, select
+from sqlalchemy.orm import Mapped, MappedSQLExpression, column_property, mapped_column
 
 from roadload_service.db import Base, IdPrimaryKey, one_of, utcnow
 
@@ -101,3 +102,26 @@ class EventStream(Base):
     user_id: Mapped[int] = mapped_column(ForeignKey("users.id", ondelete="CASCADE"))
     opened_at: Mapped[datetime] = mapped_column(default=utcnow)
     expires_at: Mapped[datetime]
+
+
+def username_of(user_id: Any) -> MappedSQLExpression[str | None]:
+    """Return a column property holding the name of the user whose id is in ``user_id``.
+
+    For the tables that point at a user (an owner, an author, an actor): the name is read
+    in the same query as the row (a correlated subquery on the users' primary key), so every
+    answer that shows a person can carry the name and no client looks users up. None when
+    the id is NULL (the system, a shared row).
+
+    Parameters
+    ----------
+    user_id : mapped column
+        The referring table's column, as declared in its class body.
+
+    Returns
+    -------
+    sqlalchemy.orm.MappedSQLExpression
+        To assign to a ``Mapped[str | None]`` attribute, e.g. ``owner_name``.
+    """
+    return column_property(
+        select(User.username).where(User.id == user_id).correlate_except(User).scalar_subquery()
+    )

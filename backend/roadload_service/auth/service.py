@@ -47,20 +47,69 @@ class ForbiddenError(PermissionError):
     """The change is not allowed for this user (e.g. an admin-scope key for an engineer)."""
 
 
-def authenticate(session: Session, username: str, password: str) -> User | None:
-    """Return the enabled user with these credentials, or None.
+def authenticate(
+    session: Session, username: str, password: str, *, via: str, address: str
+) -> User | None:
+    """Return the enabled user with these credentials, or None; audit the attempt and commit.
 
     A hash made with weaker parameters than today's is upgraded on successful sign-in.
+
+    Parameters
+    ----------
+    session : Session
+        With no transaction of the caller's open: the attempt's audit entry is committed.
+    username, password : str
+        The credentials, as sent.
+    via : str
+        The sign-in endpoint (``"token"``, ``"session"``), kept in the audit entry.
+    address : str
+        The client's address (``limits.client_address``), kept in the audit entry.
+
+    Notes
+    -----
+    Every attempt writes one entry: ``user.login`` for the user, or ``user.login_failed``
+    with no actor. A failed sign-in is an anonymous write, so the caller must have counted
+    it against the sign-in rate limits first (``limits.check_login_rate``): the address's
+    bucket bounds how fast any one client can add rows, and an attempt refused there reaches
+    no password check and writes nothing. A name that matches no user is not stored (a
+    password typed into the name field would be kept otherwise), only that it was unknown.
     """
     user = session.scalar(select(User).where(User.username == username))
     if user is None:
         verify_password(_dummy_hash(), password)
+        record(
+            session,
+            None,
+            "user.login_failed",
+            None,
+            via=via,
+            address=address,
+            reason="unknown_user",
+        )
+        session.commit()
         return None
-    if not verify_password(user.password_hash, password) or user.disabled:
+    failure = None
+    if not verify_password(user.password_hash, password):
+        failure = "wrong_password"
+    elif user.disabled:
+        failure = "disabled"
+    if failure is not None:
+        record(
+            session,
+            None,
+            "user.login_failed",
+            user.id,
+            via=via,
+            address=address,
+            reason=failure,
+            username=user.username,
+        )
+        session.commit()
         return None
     if password_needs_rehash(user.password_hash):
         user.password_hash = hash_password(password)
-        session.commit()
+    record(session, user.id, "user.login", user.id, via=via, address=address)
+    session.commit()
     return user
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from datetime import timedelta
+from functools import partial
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, Request, Response
@@ -13,7 +14,7 @@ from starlette.concurrency import run_in_threadpool
 
 from roadload_service.api.deps import SESSION_COOKIE, SessionDep, SettingsDep
 from roadload_service.api.errors import ProblemError, validation_errors
-from roadload_service.api.limits import check_login_rate
+from roadload_service.api.limits import check_login_rate, client_address
 from roadload_service.api.text import require_nul_free
 from roadload_service.auth import service
 from roadload_service.auth.deps import CurrentUser, Reader
@@ -41,7 +42,9 @@ def issue_token(
     # the rate check, instead of a 401 on SQLite and a refused query on PostgreSQL.
     require_nul_free({"username": form.username}, "body")
     check_login_rate(session, request, form.username)
-    user = service.authenticate(session, form.username, form.password)
+    user = service.authenticate(
+        session, form.username, form.password, via="token", address=client_address(request)
+    )
     if user is None:
         raise ProblemError(401, _BAD_CREDENTIALS, headers={"WWW-Authenticate": "Bearer"})
     return TokenOut(
@@ -103,7 +106,12 @@ async def start_session(
     # A database transaction: off the event loop, like the hashing below.
     await run_in_threadpool(check_login_rate, session, request, body.username)
     # Password hashing is deliberately slow: keep it off the event loop.
-    user = await run_in_threadpool(service.authenticate, session, body.username, body.password)
+    user = await run_in_threadpool(
+        partial(service.authenticate, via="session", address=client_address(request)),
+        session,
+        body.username,
+        body.password,
+    )
     if user is None:
         raise ProblemError(401, _BAD_CREDENTIALS)
     csrf = new_csrf_token()

@@ -20,6 +20,7 @@ from sqlalchemy import (
 )
 from sqlalchemy.orm import Mapped, mapped_column
 
+from roadload_service.auth.models import username_of
 from roadload_service.db import Base, IdPrimaryKey, one_of, utcnow
 from roadload_service.jobs.models import UnitMixin
 
@@ -43,6 +44,7 @@ class Campaign(IdPrimaryKey, Base):
 
     name: Mapped[str] = mapped_column(String(128), default="")
     owner_id: Mapped[int] = mapped_column(ForeignKey("users.id", ondelete="RESTRICT"))
+    owner_name: Mapped[str | None] = username_of(owner_id)
     dataset_version_id: Mapped[int] = mapped_column(
         ForeignKey("dataset_versions.id", ondelete="RESTRICT")
     )

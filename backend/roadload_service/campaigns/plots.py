@@ -43,6 +43,64 @@ TAIL_POINTS = 1000
 """Points kept exactly at each end of a thinned curve: the TAIL_POINTS least and most damaged
 customers (the top 1 % of up to 100 000 customers, the top 0.1 % of a million)."""
 
+CAMPAIGN_PALETTE: tuple[str, ...] = (
+    "#0072b2",
+    "#d55e00",
+    "#009e73",
+    "#cc79a7",
+    "#e69f00",
+    "#56b4e9",
+    "#7a5195",
+    "#6b4f1d",
+)
+"""Colours of campaigns, Okabe–Ito's colour-blind-safe set (yellow left out: too pale on white)
+plus a purple and a brown. The dashboard's ``plots.js`` holds the same list, so a campaign's
+tables and the client's swatches match its traces."""
+
+AXIS_STYLE: dict[str, Any] = {"exponentformat": "power", "automargin": True}
+"""Every numeric axis: ticks as 10¹² (never Plotly's SI "1T", which reads as tera-anything),
+and margins that grow to fit the title instead of cutting it."""
+
+LEGEND_BELOW: dict[str, Any] = {
+    "orientation": "h",
+    "x": 0,
+    "xanchor": "left",
+    # In container coordinates, at the figure's bottom edge: the legend sits in the bottom
+    # margin, which Plotly enlarges for it, under the x-axis title rather than over it.
+    "yref": "container",
+    "y": 0,
+    "yanchor": "bottom",
+}
+
+
+def campaign_color(campaign_id: int) -> str:
+    """Return the colour of campaign ``campaign_id``: the same on every page and plot."""
+    return CAMPAIGN_PALETTE[campaign_id % len(CAMPAIGN_PALETTE)]
+
+
+def _translucent(color: str, alpha: float) -> str:
+    """Return ``#rrggbb`` as ``rgba(r,g,b,alpha)``."""
+    r, g, b = (int(color[i : i + 2], 16) for i in (1, 3, 5))
+    return f"rgba({r},{g},{b},{alpha:g})"
+
+
+_SUPERSCRIPT = str.maketrans("0123456789-", "⁰¹²³⁴⁵⁶⁷⁸⁹⁻")
+
+
+def engineering(x: float, digits: int = 3) -> str:
+    """Return ``x`` as an engineer writes it: ``1.33·10¹²``; plain between 0.01 and 10 000.
+
+    The dashboard's ``ui.js`` ``sci`` writes the same text, so hover labels and tables agree.
+    """
+    if not np.isfinite(x):
+        return "–"
+    if x == 0 or 1e-2 <= abs(x) < 1e4:
+        # Rounded to `digits` significant digits, then written without an exponent
+        # (f"{1234.5:.3g}" alone gives "1.23e+03"): 1230, as JavaScript's Number(toPrecision).
+        return str(np.format_float_positional(float(f"{x:.{digits}g}"), trim="-"))
+    mantissa, exponent = f"{x:.{digits - 1}e}".split("e")
+    return f"{mantissa}·10{str(int(exponent)).translate(_SUPERSCRIPT)}"
+
 
 def _probit(p: npt.ArrayLike) -> npt.NDArray[np.float64]:
     """Return Φ⁻¹(p), the standard normal quantile."""
@@ -104,10 +162,37 @@ def _probability_axis(title: str) -> dict[str, Any]:
     }
 
 
+DAMAGE_UNITS: dict[str, str] = {
+    "sprung_acceleration": "(m/s²)",
+    "unsprung_acceleration": "(m/s²)",
+    "suspension_travel": "m",
+    "tyre_force": "N",
+    "suspension_force": "N",
+}
+"""The unit of each criterion's signal: its pseudo-damage Σ n·Δ^β is in this unit to the β."""
+
+
+def damage_unit(criterion: str, beta: float) -> str:
+    """Return the unit of a criterion's pseudo-damage, e.g. ``"(m/s²)^6"``."""
+    return f"{DAMAGE_UNITS.get(criterion, '(signal unit)')}^{beta:g}"
+
+
 def _damage_label(doc: Mapping[str, Any], criterion: str) -> str:
-    beta = doc["settings"]["basquin_beta"]
+    beta = float(doc["settings"]["basquin_beta"])
     km = doc["settings"]["mileage_km"]
-    return f"pseudo-damage of {criterion} (β = {beta:g}, at {km:g} km)"
+    # Two lines: one line of this length was cut off on the narrow convergence plot.
+    return (
+        f"pseudo-damage of {criterion}, {damage_unit(criterion, beta)}"
+        f"<br>(Σ n·Δ^β, β = {beta:g}, at {km:g} km)"
+    )
+
+
+def _colors(colors: Sequence[str] | None, n: int) -> list[str | None]:
+    if colors is None:
+        return [None] * n
+    if len(colors) != n:
+        raise ValueError(f"{len(colors)} colours for {n} curves")
+    return list(colors)
 
 
 def quantile_figure(
@@ -115,6 +200,7 @@ def quantile_figure(
     criterion: str,
     *,
     show_interval: bool = True,
+    colors: Sequence[str] | None = None,
 ) -> Figure:
     """Return the population quantile plot (paper fig. 6): damage on a normal-probability axis.
 
@@ -127,6 +213,9 @@ def quantile_figure(
     show_interval : bool
         Draw each campaign's design-quantile estimate with its bootstrap interval (a marker
         with error bars and a shaded band).
+    colors : sequence of str, optional
+        One ``#rrggbb`` per curve (`campaign_color`): its curve, band and marker all take it.
+        Default: Plotly's colour per trace.
 
     Returns
     -------
@@ -135,20 +224,24 @@ def quantile_figure(
         0.9999, p the Hazen plotting position of the sorted virtual customers.
     """
     data: list[dict[str, Any]] = []
-    for label, doc in curves:
+    for (label, doc), color in zip(curves, _colors(colors, len(curves)), strict=True):
         damage = np.sort(np.asarray(doc["customers"][criterion], dtype=np.float64))
         keep = thin_ranks(damage.size)
         # Hazen positions of the kept ranks only: (i − 0.5) / n with i = rank + 1.
         y = _probit((keep + 0.5) / damage.size)
+        paint = {} if color is None else {"color": color}
         data.append(
             {
                 "type": "scatter",
                 "mode": "lines+markers",
                 "name": label,
+                "legendgroup": label,
                 "x": _floats(damage[keep]),
                 "y": _floats(y),
-                "marker": {"size": 3},
-                "hovertemplate": "D = %{x:.4g}<extra>" + label + "</extra>",
+                "marker": {"size": 3, **paint},
+                "line": dict(paint),
+                "text": [engineering(d) for d in damage[keep]],
+                "hovertemplate": "D = %{text}<extra>" + label + "</extra>",
             }
         )
         interval = doc.get("design_quantile_interval", {}).get(criterion)
@@ -165,9 +258,11 @@ def quantile_figure(
                     "name": f"{label}: {100 * level:g} % interval of D({q:g})",
                     "x": [low, high, high, low, low],
                     "y": [yq - half, yq - half, yq + half, yq + half, yq - half],
+                    "legendgroup": label,
                     "fill": "toself",
                     "opacity": 0.35,
-                    "line": {"width": 0},
+                    "line": {"width": 0, **paint},
+                    **({} if color is None else {"fillcolor": _translucent(color, 0.35)}),
                     "hoverinfo": "skip",
                 }
             )
@@ -175,10 +270,15 @@ def quantile_figure(
                 {
                     "type": "scatter",
                     "mode": "markers",
-                    "name": f"{label}: design quantile D({q:g})",
+                    "name": f"{label}: design quantile D({q:g}) = {engineering(est)}",
+                    "legendgroup": label,
                     "x": [est],
                     "y": [yq],
-                    "marker": {"symbol": "diamond", "size": 10},
+                    "marker": {"symbol": "diamond", "size": 10, **paint},
+                    "text": [
+                        f"D({q:g}) = {engineering(est)} ({engineering(low)} … {engineering(high)})"
+                    ],
+                    "hovertemplate": "%{text}<extra>" + label + "</extra>",
                     "error_x": {
                         "type": "data",
                         "symmetric": False,
@@ -192,15 +292,28 @@ def quantile_figure(
         "data": data,
         "layout": {
             "title": {"text": f"Population quantiles of {criterion}"},
-            "xaxis": {"type": "log", "title": {"text": _damage_label(title_doc, criterion)}},
-            "yaxis": _probability_axis("cumulative proportion of the population"),
-            "legend": {"orientation": "h", "y": -0.2},
+            "xaxis": {
+                "type": "log",
+                "title": {"text": _damage_label(title_doc, criterion)},
+                **AXIS_STYLE,
+            },
+            "yaxis": {
+                **_probability_axis("cumulative proportion of the population"),
+                "automargin": True,
+            },
+            "legend": LEGEND_BELOW,
         },
     }
 
 
-def contributions_figure(doc: Mapping[str, Any], criteria: Sequence[str]) -> Figure:
-    """Return each situation's share of the population damage, % (bars, one set per criterion)."""
+def contributions_figure(
+    doc: Mapping[str, Any], criteria: Sequence[str], *, color: str | None = None
+) -> Figure:
+    """Return each situation's share of the population damage, % (bars, one set per criterion).
+
+    ``color`` (`campaign_color`): the bars take the campaign's colour, the criteria told apart
+    by shade (solid, then lighter) and by the legend, so no bar wears another campaign's colour.
+    """
     labels = [f"{s.road_type} {s.payload}" for s in SITUATIONS]
     data = [
         {
@@ -209,26 +322,45 @@ def contributions_figure(doc: Mapping[str, Any], criteria: Sequence[str]) -> Fig
             "x": labels,
             "y": [100.0 * float(doc["contributions"][criterion][s.key]) for s in SITUATIONS],
             "hovertemplate": "%{x}: %{y:.2f} %<extra>" + criterion + "</extra>",
+            **(
+                {}
+                if color is None
+                else {
+                    "marker": {
+                        "color": _translucent(color, 1.0 / (1 + i)),
+                        "line": {"color": color, "width": 1},
+                    }
+                }
+            ),
         }
-        for criterion in criteria
+        for i, criterion in enumerate(criteria)
     ]
     return {
         "data": data,
         "layout": {
             "title": {"text": "Damage share per life situation"},
             "barmode": "group",
-            "xaxis": {"title": {"text": "life situation (road type, payload)"}},
+            "xaxis": {"title": {"text": "life situation (road type, payload)"}, "automargin": True},
             "yaxis": {
                 "title": {"text": "share of the population damage (%)"},
                 "rangemode": "tozero",
+                **AXIS_STYLE,
             },
+            "legend": LEGEND_BELOW,
         },
     }
 
 
-def convergence_figure(doc: Mapping[str, Any], criterion: str) -> Figure:
-    """Return the design-quantile damage and its bootstrap interval against N."""
+def convergence_figure(
+    doc: Mapping[str, Any], criterion: str, *, color: str | None = None
+) -> Figure:
+    """Return the design-quantile damage and its bootstrap interval against N.
+
+    ``color`` (`campaign_color`) paints the estimate and its band in the campaign's colour.
+    """
     rows = doc["convergence"][criterion]
+    paint = {} if color is None else {"color": color}
+    fill = {} if color is None else {"fillcolor": _translucent(color, 0.25)}
     n = [float(r["n"]) for r in rows]
     q = float(doc["settings"]["design_quantile"])
     level = float(doc["settings"]["confidence_level"])
@@ -251,6 +383,7 @@ def convergence_figure(doc: Mapping[str, Any], criterion: str) -> Figure:
                 "x": n,
                 "y": [float(r["high"]) for r in rows],
                 "fill": "tonexty",
+                **fill,
                 "line": {"width": 0},
             },
             {
@@ -259,18 +392,30 @@ def convergence_figure(doc: Mapping[str, Any], criterion: str) -> Figure:
                 "name": f"D({q:g})",
                 "x": n,
                 "y": [float(r["estimate"]) for r in rows],
+                "line": dict(paint),
+                "marker": dict(paint),
+                "text": [engineering(float(r["estimate"])) for r in rows],
+                "hovertemplate": "N = %{x}: D = %{text}<extra></extra>",
             },
         ],
         "layout": {
             "title": {"text": f"Convergence of the design quantile of {criterion}"},
-            "xaxis": {"title": {"text": "simulated customers N"}},
-            "yaxis": {"type": "log", "title": {"text": _damage_label(doc, criterion)}},
+            "xaxis": {"title": {"text": "simulated customers N"}, "automargin": True},
+            "yaxis": {
+                "type": "log",
+                "title": {"text": _damage_label(doc, criterion)},
+                **AXIS_STYLE,
+            },
+            "legend": LEGEND_BELOW,
         },
     }
 
 
 def life_figure(
-    comparison: Mapping[str, Any], curves: Sequence[tuple[str, Mapping[str, Any]]]
+    comparison: Mapping[str, Any],
+    curves: Sequence[tuple[str, Mapping[str, Any]]],
+    *,
+    colors: Sequence[str] | None = None,
 ) -> Figure:
     """Return mean fatigue life against the cumulative proportion of the population (fig. 7).
 
@@ -280,6 +425,8 @@ def life_figure(
         A `roadload.Comparison.to_dict` document (target damage, mileage, life tables).
     curves : sequence of (label, result document)
         The compared campaigns, in the order of ``comparison["tables"]``.
+    colors : sequence of str, optional
+        One ``#rrggbb`` per campaign (`campaign_color`) for its curve and its markers.
 
     Returns
     -------
@@ -294,32 +441,47 @@ def life_figure(
     mileage = float(comparison["mileage_km"])
     data: list[dict[str, Any]] = []
     tables = list(comparison["tables"])
-    for (label, doc), table in zip(curves, tables, strict=True):
+    keys = list(comparison.get("quantiles", [f"{q:g}" for q in TABLE_QUANTILES]))
+    painted = _colors(colors, len(curves))
+    for (label, doc), table, color in zip(curves, tables, painted, strict=True):
         damage = np.sort(np.asarray(doc["customers"][criterion], dtype=np.float64))
         m = damage.size
         keep = thin_ranks(m)
         percent = 100.0 * keep / max(m - 1, 1)
         life = target / damage[keep] * mileage
+        paint = {} if color is None else {"color": color}
         data.append(
             {
                 "type": "scatter",
                 "mode": "lines",
                 "name": label,
+                "legendgroup": label,
                 "x": _floats(percent),
                 "y": _floats(life),
-                "hovertemplate": "%{x:.2f} %: %{y:.4g} km<extra>" + label + "</extra>",
+                "line": dict(paint),
+                "text": [engineering(v) for v in life],
+                "hovertemplate": "%{x:.2f} %: %{text} km<extra>" + label + "</extra>",
             }
         )
-        keys = list(comparison.get("quantiles", [f"{q:g}" for q in TABLE_QUANTILES]))
+        lives = [float(table["life_km"][k]) for k in keys]
         data.append(
             {
                 "type": "scatter",
-                "mode": "markers",
-                "name": f"{label}: life table",
+                # Each marker labelled with its quantile, in the legend as its campaign's
+                # "life table" entry: no marker on the plot without a name.
+                "mode": "markers+text",
+                "name": f"{label}: life table (1, 10, 50, 90, 99 %)",
+                "legendgroup": label,
                 "x": [100.0 * float(k) for k in keys],
-                "y": [float(table["life_km"][k]) for k in keys],
-                "marker": {"size": 8},
-                "showlegend": False,
+                "y": lives,
+                "marker": {"size": 8, "symbol": "circle-open", "line": {"width": 2}, **paint},
+                "text": [f"{100 * float(k):g} %" for k in keys],
+                "textposition": "top center",
+                "textfont": {"size": 10, **paint},
+                # The 1 % and 99 % labels sit at the plot's edges: drawn, not clipped.
+                "cliponaxis": False,
+                "customdata": [engineering(v) for v in lives],
+                "hovertemplate": "%{text}: %{customdata} km<extra>" + label + "</extra>",
             }
         )
     data.append(
@@ -340,7 +502,13 @@ def life_figure(
             "xaxis": {
                 "title": {"text": "cumulative proportion of the population (%)"},
                 "range": [0, 100],
+                "automargin": True,
             },
-            "yaxis": {"type": "log", "title": {"text": "mean fatigue life M_fl (km)"}},
+            "yaxis": {
+                "type": "log",
+                "title": {"text": "mean fatigue life M_fl (km)"},
+                **AXIS_STYLE,
+            },
+            "legend": LEGEND_BELOW,
         },
     }

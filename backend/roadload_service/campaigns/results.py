@@ -89,6 +89,7 @@ def _describe(
         "id": campaign.id,
         "name": campaign.name,
         "owner_id": campaign.owner_id,
+        "owner_name": campaign.owner_name,
         "status": status["status"],
         "progress": status["progress"],
         "eta_s": status["eta_s"],

@@ -178,6 +178,7 @@ class CampaignOut(BaseModel):
     id: int
     name: str
     owner_id: int
+    owner_name: str | None = Field(description="The owner's user name.")
     status: str = Field(description="queued, running, succeeded, failed or cancelled.")
     progress: float = Field(ge=0, le=1)
     eta_s: float | None

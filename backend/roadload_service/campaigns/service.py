@@ -33,6 +33,7 @@ from sqlalchemy.orm import Session, sessionmaker
 import roadload_service.models  # noqa: F401
 from roadload import VEHICLE_FACTORS, CampaignSettings, effective_vehicle
 from roadload import Vehicle as CoreVehicle
+from roadload_service.audit.service import record
 from roadload_service.campaigns.models import (
     Campaign,
     CampaignChunk,
@@ -309,6 +310,15 @@ def _create(
             first_customer=0,
             last_customer=n - 1,
         )
+    )
+    record(
+        session,
+        owner_id,
+        "campaign.create",
+        campaign.id,
+        dataset_version_id=version.id,
+        parent_id=parent_id,
+        simulations_per_situation=n,
     )
     # Commit before sending: a worker that picks a chunk up must find its rows.
     session.commit()

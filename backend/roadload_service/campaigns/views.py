@@ -433,7 +433,7 @@ def plot_quantile(
         doc = result_files.result_document(settings, campaign)
         name = result_files.check_criterion(doc, criterion)
         label = comparisons.label(campaign, str(doc["region"]))
-    return plots.quantile_figure([(label, doc)], name)
+    return plots.quantile_figure([(label, doc)], name, colors=[plots.campaign_color(campaign.id)])
 
 
 @router.get(
@@ -458,7 +458,7 @@ def plot_contributions(
             if criterion is not None
             else list(doc["settings"]["criteria"])
         )
-    return plots.contributions_figure(doc, criteria)
+    return plots.contributions_figure(doc, criteria, color=plots.campaign_color(campaign_id))
 
 
 @router.get(
@@ -477,7 +477,37 @@ def plot_convergence(
     with _service_errors():
         doc = result_files.result_document(settings, results.get_campaign(session, campaign_id))
         name = result_files.check_criterion(doc, criterion)
-    return plots.convergence_figure(doc, name)
+    return plots.convergence_figure(doc, name, color=plots.campaign_color(campaign_id))
+
+
+@router.get(
+    "/campaigns/{campaign_id}/life",
+    summary="Mean fatigue life per population quantile against the campaign's own D(q*) and "
+    "a reference campaign's (no interval: a comparison gives it).",
+)
+def get_life_table(
+    campaign_id: int,
+    principal: Reader,
+    session: SessionDep,
+    settings: SettingsDep,
+    criterion: Criterion = None,
+    reference_campaign_id: Annotated[
+        int | None, Query(description="Default: the campaign itself.")
+    ] = None,
+    design_quantile: Annotated[
+        float | None, Query(gt=0, lt=1, description="Default: the campaign's setting.")
+    ] = None,
+) -> dict[str, Any]:
+    """Return `comparisons.life_table`: life in km per quantile, both targets."""
+    with _service_errors():
+        return comparisons.life_table(
+            session,
+            settings,
+            campaign_id,
+            reference_campaign_id=reference_campaign_id,
+            criterion=criterion,
+            design_quantile=design_quantile,
+        )
 
 
 # -- comparisons --------------------------------------------------------------------------------
@@ -565,7 +595,12 @@ ComparedDep = Annotated[_Compared, Depends(_compared)]
 )
 def plot_comparison_quantile(compared: ComparedDep) -> dict[str, Any]:
     """Return one curve per campaign, in the comparison's criterion."""
-    return plots.quantile_figure(compared.curves, compared.row.criterion, show_interval=False)
+    return plots.quantile_figure(
+        compared.curves,
+        compared.row.criterion,
+        show_interval=False,
+        colors=_comparison_colors(compared.row),
+    )
 
 
 @router.get(
@@ -578,4 +613,10 @@ def plot_comparison_life(compared: ComparedDep) -> dict[str, Any]:
     result = compared.row.result
     if result is None:  # a wrong state, as the service's state errors read (409)
         raise ProblemError(409, f"comparison {compared.row.id} has no result")
-    return plots.life_figure(result, compared.curves)
+    return plots.life_figure(result, compared.curves, colors=_comparison_colors(compared.row))
+
+
+def _comparison_colors(row: Comparison) -> list[str]:
+    """Return each compared campaign's colour, in the tables' (and curves') order."""
+    tables = (row.result or {}).get("tables", [])
+    return [plots.campaign_color(int(t["campaign_id"])) for t in tables]

@@ -25,6 +25,7 @@ from sqlalchemy.engine import Connection
 from sqlalchemy.orm import Mapped, Mapper, mapped_column, relationship
 
 from roadload import PAYLOADS, ROAD_TYPES
+from roadload_service.auth.models import username_of
 from roadload_service.db import Base, IdPrimaryKey, one_of, utcnow
 
 
@@ -71,6 +72,7 @@ class DatasetVersion(IdPrimaryKey, Base):
     # Nullable: the seed writes version 1 before anyone signed in. Users are disabled, not
     # deleted, so a version keeps its author.
     author_id: Mapped[int | None] = mapped_column(ForeignKey("users.id", ondelete="RESTRICT"))
+    author_name: Mapped[str | None] = username_of(author_id)
     reason: Mapped[str] = mapped_column(Text)
     source: Mapped[str] = mapped_column(Text, default="")
     surveyed_customers: Mapped[int]

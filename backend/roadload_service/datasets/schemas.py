@@ -70,6 +70,7 @@ class VersionOut(BaseModel):
     number: int
     parent_id: int | None
     author_id: int | None
+    author_name: str | None = Field(description="The author's user name; null for the seed.")
     reason: str
     source: str
     surveyed_customers: int

@@ -3,9 +3,10 @@
 A job kind's views (campaigns, estimations; next: studies, schedules) differ in their bodies
 and their read sides, not in how a submission is answered, how the kind's service errors
 read over HTTP, or how one job of the kind is read, cancelled and deleted. This module knows
-only the HTTP layer, who is asking (`roadload_service.auth.deps`, `.auth.contexts`) and the job
-protocol's own errors: it imports no domain package, and each kind passes its error classes
-and service calls in.
+only the HTTP layer, who is asking (`roadload_service.auth.deps`, `.auth.contexts`), the job
+protocol's own errors and the audit log (every cancel and delete is written to it as
+``<noun>.cancel`` / ``<noun>.delete``): it imports no domain package, and each kind passes its
+error classes and service calls in.
 """
 
 # No ``from __future__ import annotations``: `add_job_routes` builds its endpoints in a
@@ -23,6 +24,7 @@ from sqlalchemy.orm import Session
 
 from roadload_service.api.deps import SessionDep, SettingsDep
 from roadload_service.api.errors import ProblemError
+from roadload_service.audit.service import record
 from roadload_service.auth.contexts import Submission
 from roadload_service.auth.deps import Reader, Writer, owned_or_admin
 from roadload_service.jobs.service import JobStateError
@@ -82,6 +84,7 @@ class OwnedJob:
     job_id: int
     session: Session
     settings: Settings
+    actor_id: int
 
 
 @dataclass(frozen=True)
@@ -149,11 +152,13 @@ def add_job_routes(router: APIRouter, kind: JobRoutes) -> None:
         # Inside the kind's errors: a missing job is its 404 before the owner is checked.
         with kind.errors():
             owned_or_admin(principal, kind.owner_of(session, job_id))
-        return OwnedJob(job_id, session, settings)
+        return OwnedJob(job_id, session, settings, principal.user.id)
 
     owned_job_dep = Annotated[OwnedJob, Depends(owned_job)]
 
     def cancel_job(job: owned_job_dep) -> Any:
+        # Added before the change, so it commits with it; a refused cancel rolls it back.
+        record(job.session, job.actor_id, f"{noun}.cancel", job.job_id)
         with kind.errors():
             kind.cancel(job.session, job.settings, job.job_id)
         return kind.out(job.session, job.job_id)
@@ -171,6 +176,7 @@ def add_job_routes(router: APIRouter, kind: JobRoutes) -> None:
         remove = kind.delete
 
         def delete_job(job: owned_job_dep) -> Response:
+            record(job.session, job.actor_id, f"{noun}.delete", job.job_id)
             with kind.errors():
                 remove(job.session, job.settings, job.job_id)
             return Response(status_code=204)

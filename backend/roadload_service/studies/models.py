@@ -15,6 +15,7 @@ from typing import Any
 from sqlalchemy import BigInteger, CheckConstraint, ForeignKey, Index, String
 from sqlalchemy.orm import Mapped, mapped_column
 
+from roadload_service.auth.models import username_of
 from roadload_service.db import Base, IdPrimaryKey, utcnow
 
 
@@ -37,6 +38,7 @@ class Study(IdPrimaryKey, Base):
 
     name: Mapped[str] = mapped_column(String(128), default="")
     owner_id: Mapped[int] = mapped_column(ForeignKey("users.id", ondelete="RESTRICT"))
+    owner_name: Mapped[str | None] = username_of(owner_id)
     dataset_version_id: Mapped[int] = mapped_column(
         ForeignKey("dataset_versions.id", ondelete="RESTRICT")
     )

@@ -72,6 +72,7 @@ class StudyOut(BaseModel):
     id: int
     name: str
     owner_id: int
+    owner_name: str | None = Field(description="The owner's user name.")
     job_id: int | None
     status: str = Field(description="queued, running, succeeded, failed or cancelled.")
     progress: float = Field(ge=0, le=1)

@@ -472,6 +472,7 @@ def describe(
         "id": study.id,
         "name": study.name,
         "owner_id": study.owner_id,
+        "owner_name": study.owner_name,
         "job_id": study.job_id,
         "status": status,
         "progress": progress,

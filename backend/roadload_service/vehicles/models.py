@@ -9,6 +9,7 @@ from sqlalchemy import ForeignKey, Index, String, UniqueConstraint, text
 from sqlalchemy.orm import Mapped, mapped_column
 
 from roadload import Vehicle as CoreVehicle
+from roadload_service.auth.models import username_of
 from roadload_service.db import Base, IdPrimaryKey, utcnow
 
 
@@ -34,6 +35,7 @@ class Vehicle(IdPrimaryKey, Base):
 
     name: Mapped[str] = mapped_column(String(128))
     owner_id: Mapped[int | None] = mapped_column(ForeignKey("users.id", ondelete="CASCADE"))
+    owner_name: Mapped[str | None] = username_of(owner_id)
     sprung_mass_0_kg: Mapped[float]
     sprung_mass_50_kg: Mapped[float]
     sprung_mass_100_kg: Mapped[float]

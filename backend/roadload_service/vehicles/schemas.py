@@ -50,6 +50,7 @@ class VehicleOut(BaseModel):
     id: int
     name: str
     owner_id: int | None
+    owner_name: str | None = Field(description="The owner's user name; null when shared.")
     shared: bool
     sprung_mass_kg: dict[str, float]
     unsprung_mass_kg: float

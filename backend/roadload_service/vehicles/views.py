@@ -27,6 +27,7 @@ def vehicle_out(vehicle: Vehicle) -> VehicleOut:
         id=vehicle.id,
         name=vehicle.name,
         owner_id=vehicle.owner_id,
+        owner_name=vehicle.owner_name,
         shared=vehicle.owner_id is None,
         created_at=vehicle.created_at,
         updated_at=vehicle.updated_at,

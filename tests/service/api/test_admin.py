@@ -36,7 +36,8 @@ def test_user_lifecycle(client: StrictClient, admin: Actor) -> None:
     assert "password_hash" not in str(listing)
     # Every admin action is audited.
     audit = client.get(
-        f"/api/v1/audit?object_type=user&object_id={user['id']}", headers=admin.headers
+        f"/api/v1/audit?object_type=user&object_id={user['id']}&actor_id={admin.id}",
+        headers=admin.headers,
     ).json()
     assert [e["action"] for e in audit["items"]] == ["user.update", "user.update", "user.create"]
     assert all(e["actor_id"] == admin.id for e in audit["items"])

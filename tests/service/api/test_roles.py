@@ -34,6 +34,8 @@ ROLE_TABLE: dict[str, int] = {
     "GET /openapi.json": ANONYMOUS,
     "GET /docs": ANONYMOUS,
     "GET /docs/oauth2-redirect": ANONYMOUS,
+    "GET /redoc": ANONYMOUS,
+    "GET /docs-assets/redoc.standalone.js": ANONYMOUS,
     "GET /healthz": ANONYMOUS,
     "GET /readyz": ANONYMOUS,
     # Admins, or Prometheus with ROADLOAD_METRICS_TOKEN (tests/service/test_metrics.py).
@@ -83,6 +85,8 @@ ROLE_TABLE: dict[str, int] = {
     f"DELETE {V1}/measurements/{{measurement_id}}": ENGINEER,
     # Road estimation (issue 4: roadload_service.estimations.views, measurements PATCH).
     f"PATCH {V1}/measurements/{{measurement_id}}": ENGINEER,
+    # The raw channels before mapping (issue 15: roadload_service.measurements.views).
+    f"GET {V1}/measurements/{{measurement_id}}/plots/raw": VIEWER,
     f"POST {V1}/estimations": ENGINEER,
     f"GET {V1}/estimations": VIEWER,
     f"GET {V1}/estimations/{{estimation_id}}": VIEWER,
@@ -108,6 +112,7 @@ ROLE_TABLE: dict[str, int] = {
     f"GET {V1}/campaigns/{{campaign_id}}/customers": VIEWER,
     f"GET {V1}/campaigns/{{campaign_id}}/result.json.customers.bin": VIEWER,
     f"GET {V1}/campaigns/{{campaign_id}}/summary": VIEWER,
+    f"GET {V1}/campaigns/{{campaign_id}}/life": VIEWER,
     f"GET {V1}/campaigns/{{campaign_id}}/simulations": VIEWER,
     f"GET {V1}/campaigns/{{campaign_id}}/simulations.csv": VIEWER,
     f"GET {V1}/campaigns/{{campaign_id}}/simulations/{{s}}/situations/{{j}}/road.crg": VIEWER,
@@ -128,6 +133,13 @@ ROLE_TABLE: dict[str, int] = {
     f"GET {V1}/studies/{{study_id}}/variants/{{index}}/results": VIEWER,
     f"GET {V1}/studies/{{study_id}}/plots/tornado": VIEWER,
     f"GET {V1}/studies/{{study_id}}/plots/quantile": VIEWER,
+    # Reports and their tables' CSVs (issue 15: roadload_service.reports.views).
+    f"GET {V1}/campaigns/{{campaign_id}}/report.html": VIEWER,
+    f"GET {V1}/campaigns/{{campaign_id}}/tables.zip": VIEWER,
+    f"GET {V1}/comparisons/{{comparison_id}}/report.html": VIEWER,
+    f"GET {V1}/comparisons/{{comparison_id}}/tables.zip": VIEWER,
+    f"GET {V1}/studies/{{study_id}}/report.html": VIEWER,
+    f"GET {V1}/studies/{{study_id}}/tables.zip": VIEWER,
 }
 
 
@@ -229,6 +241,6 @@ def test_routes_enforce_the_table(
     assert not failures, "\n".join(failures)
 
 
-@pytest.mark.parametrize("path", ["/healthz", "/readyz", "/docs", "/openapi.json"])
+@pytest.mark.parametrize("path", ["/healthz", "/readyz", "/docs", "/redoc", "/openapi.json"])
 def test_public_routes(client: StrictClient, path: str) -> None:
     assert client.get(path).status_code == 200

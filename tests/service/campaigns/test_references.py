@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from collections.abc import Callable
 from typing import Any
 
@@ -41,7 +42,8 @@ def test_a_campaign_in_another_users_comparison_is_not_deleted(
         detail = refused.json()["detail"]
         assert f"{as_reference['id']} (user {other_engineer.id})" in detail
         assert f"{as_member['id']} (user {other_engineer.id})" in detail
-        assert f"{own['id']} " not in detail
+        # Word-bounded: an id may be a substring of another (4 in "campaign 34").
+        assert not re.search(rf"\b{own['id']} ", detail)
     # Nothing went: the campaign, and the other user's comparisons exactly as they were.
     assert client.get(url, headers=engineer.headers).status_code == 200
     for comparison in (as_reference, as_member, own):

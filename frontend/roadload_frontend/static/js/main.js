@@ -5,6 +5,7 @@ import * as admin from "./views/admin.js";
 import * as campaigns from "./views/campaigns.js";
 import * as compare from "./views/compare.js";
 import * as estimations from "./views/estimations.js";
+import * as help from "./views/help.js";
 import * as measurements from "./views/measurements.js";
 import * as regions from "./views/regions.js";
 import * as studies from "./views/studies.js";
@@ -23,7 +24,9 @@ const ROUTES = [
   [/^#\/studies\/(\d+)$/, studies.renderDetail, "studies"],
   [/^#\/studies$/, studies.renderList, "studies"],
   [/^#\/compare\/(\d+)$/, compare.renderComparison, "compare"],
-  [/^#\/compare$/, compare.renderCompare, "compare"],
+  // "#/compare?ids=3,5": the campaign list's "Compare selected".
+  [/^#\/compare(?:\?(.*))?$/, compare.renderCompare, "compare"],
+  [/^#\/help(?:\/([a-z]+))?$/, help.renderHelp, "help"],
   [/^#\/regions\/(\d+)$/, regions.renderRegion, "regions"],
   [/^#\/regions$/, regions.renderList, "regions"],
   [/^#\/vehicles$/, vehicles.render, "vehicles"],
@@ -42,6 +45,7 @@ const SECTIONS = [
   ["vehicles", "Vehicles"],
   ["measurements", "Measurements"],
   ["admin", "Admin", true],
+  ["help", "Help"],
 ];
 
 let ctx = null;

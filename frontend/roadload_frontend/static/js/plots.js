@@ -10,6 +10,36 @@ const CONFIG = {
   modeBarButtonsToRemove: ["toImage", "sendDataToCloud"],
 };
 
+/**
+ * Campaign colours: the server's palette (roadload_service.campaigns.plots.CAMPAIGN_PALETTE),
+ * indexed by campaign id, so a campaign has one colour in every plot, table and page.
+ */
+export const CAMPAIGN_PALETTE = ["#0072b2", "#d55e00", "#009e73", "#cc79a7", "#e69f00", "#56b4e9", "#7a5195", "#6b4f1d"];
+
+export function campaignColour(id) {
+  return CAMPAIGN_PALETTE[Number(id) % CAMPAIGN_PALETTE.length];
+}
+
+/** A campaign's colour key beside its name in a table or list (decorative: the name says it). */
+export function swatch(colour) {
+  return h("span", { class: "swatch", "aria-hidden": "true", style: `background:${colour}`, dataset: { colour } });
+}
+
+/**
+ * Axis defaults for every figure, whoever built it: powers of ten on numeric ticks ("10¹²",
+ * never Plotly's SI "1T" or "100B") and margins that grow to fit axis titles instead of
+ * cutting them. An axis that sets either itself keeps its own.
+ */
+export function withAxisDefaults(layout) {
+  const out = { ...layout };
+  for (const [key, axis] of Object.entries(layout)) {
+    if (!/^[xy]axis\d*$/.test(key) || axis === null || typeof axis !== "object") continue;
+    out[key] = { exponentformat: "power", automargin: true, ...axis };
+  }
+  for (const key of ["xaxis", "yaxis"]) if (!(key in out)) out[key] = { exponentformat: "power", automargin: true };
+  return out;
+}
+
 function plotly() {
   // Loaded by a classic <script defer> before this module runs; check rather than assume.
   if (!window.Plotly) throw new Error("plotly.js did not load");
@@ -48,7 +78,8 @@ export function plotBlock(title, path, filename) {
         if (waited > 5000) return;
         await new Promise((r) => setTimeout(r, 50));
       }
-      await plotly().newPlot(graph, withoutWebGL(fig.data), { ...fig.layout, autosize: true, margin: { b: 110, ...(fig.layout.margin || {}) } }, CONFIG);
+      const layout = withAxisDefaults(fig.layout);
+      await plotly().newPlot(graph, withoutWebGL(fig.data), { ...layout, autosize: true, margin: { b: 110, ...(layout.margin || {}) } }, CONFIG);
       graph.dataset.traces = String(fig.data.length);
       png.disabled = false;
     })

@@ -66,17 +66,40 @@ export function announce(text) {
   if (el) el.textContent = text;
 }
 
-/** Numbers as engineers read them: damage in scientific notation, the rest to 4 digits. */
-export function sci(x, digits = 3) {
-  if (x === null || x === undefined || Number.isNaN(x)) return "–";
-  return Number(x).toExponential(digits - 1);
+const SUPERSCRIPT = { "0": "⁰", "1": "¹", "2": "²", "3": "³", "4": "⁴", "5": "⁵", "6": "⁶", "7": "⁷", "8": "⁸", "9": "⁹", "-": "⁻" };
+
+/** `m·10ⁿ` with `digits` significant digits: "1.33·10¹²", never "1.33e+12" nor Plotly's "1.3T". */
+function powerOfTen(v, digits) {
+  const [mantissa, exponent] = v.toExponential(digits - 1).split("e");
+  const n = String(Number(exponent)).replace(/[-0-9]/g, (c) => SUPERSCRIPT[c]);
+  return `${mantissa}·10${n}`;
 }
 
-export function num(x, digits = 4) {
-  if (x === null || x === undefined || Number.isNaN(x)) return "–";
+/**
+ * Numbers as engineers read them: "1.33·10¹²" outside 0.01 … 10 000, plain inside it, to
+ * `digits` significant digits. The server's figures write hover labels the same way
+ * (roadload_service.campaigns.plots.engineering).
+ */
+export function sci(x, digits = 3) {
+  if (x === null || x === undefined || Number.isNaN(Number(x))) return "–";
   const v = Number(x);
-  if (v !== 0 && (Math.abs(v) >= 1e6 || Math.abs(v) < 1e-3)) return v.toExponential(digits - 1);
+  if (!Number.isFinite(v)) return "–";
+  if (v === 0 || (Math.abs(v) >= 1e-2 && Math.abs(v) < 1e4)) return String(Number(v.toPrecision(digits)));
+  return powerOfTen(v, digits);
+}
+
+/** A measured value to `digits` significant digits, powers of ten only when very large or small. */
+export function num(x, digits = 4) {
+  if (x === null || x === undefined || Number.isNaN(Number(x))) return "–";
+  const v = Number(x);
+  if (v !== 0 && (Math.abs(v) >= 1e6 || Math.abs(v) < 1e-3)) return powerOfTen(v, digits);
   return String(Number(v.toPrecision(digits)));
+}
+
+/** A ratio as a percentage to 3 significant digits: 0.0123 → "1.23 %". */
+export function percent(x) {
+  if (x === null || x === undefined || Number.isNaN(Number(x))) return "–";
+  return `${sci(100 * Number(x))} %`;
 }
 
 export function km(x) {
@@ -102,7 +125,7 @@ export function duration(seconds) {
 // Numbers (and number ranges) align right, words and links left.
 function isText(cell) {
   if (cell instanceof Node) return cell.nodeName === "A";
-  return !/^[\d\s.,:%+\-−–…()e]*$/.test(String(cell));
+  return !/^[\d\s.,:%+\-−–…()e·⁰¹²³⁴⁵⁶⁷⁸⁹⁻×]*$/.test(String(cell));
 }
 
 /** A table from column headers and rows (arrays of cells; a cell may be a Node). */

@@ -117,8 +117,30 @@ async function renderKeys(el, ctx, justIssued) {
   );
 }
 
+// The audit log's first page refreshes itself while it is shown: new entries appear without
+// a reload. Older pages stay still (new entries would shift them under the reader).
+const AUDIT_POLL_MS = 3000;
+let auditShown = 0; // which renderAudit call owns the section: an older one stops polling
+
+// No actor: a failed sign-in came from someone not signed in; anything else is the system's
+// (the seed, the reaper).
+function actorOf(entry) {
+  if (entry.actor_id !== null) return entry.actor_name;
+  return entry.action === "user.login_failed" ? "anonymous" : "system";
+}
+
+function auditTable(page, offset) {
+  return table(
+    `Entries ${page.total === 0 ? 0 : offset + 1}–${offset + page.items.length} of ${page.total}, newest first`,
+    ["When", "Actor", "Action", "Object", "Detail"],
+    page.items.map((a) => [when(a.at), actorOf(a), a.action, `${a.object_type} ${a.object_id ?? ""}`, JSON.stringify(a.detail)]),
+  );
+}
+
 async function renderAudit(el, offset, filters = {}) {
-  const page = await get("/audit", { limit: AUDIT_PAGE, offset, ...filters });
+  const shown = ++auditShown;
+  const query = { limit: AUDIT_PAGE, offset, ...filters };
+  let page = await get("/audit", query);
   const action = field("Action", h("input", { name: "action", value: filters.action || "", placeholder: "e.g. dataset_version.create" }));
   const objectType = field("Object type", h("input", { name: "object_type", value: filters.object_type || "" }));
   const error = h("p", { class: "error", role: "alert" });
@@ -132,16 +154,33 @@ async function renderAudit(el, offset, filters = {}) {
   const newer = h("button", { type: "button", disabled: offset === 0 }, "Newer");
   older.addEventListener("click", () => renderAudit(el, offset + AUDIT_PAGE, filters));
   newer.addEventListener("click", () => renderAudit(el, Math.max(0, offset - AUDIT_PAGE), filters));
-  put(
-    el,
-    h("h2", {}, "Audit log"),
-    form,
-    error,
-    table(
-      `Entries ${page.total === 0 ? 0 : offset + 1}–${offset + page.items.length} of ${page.total}, newest first`,
-      ["When", "Actor", "Action", "Object", "Detail"],
-      page.items.map((a) => [when(a.at), a.actor_id === null ? "system" : `user #${a.actor_id}`, a.action, `${a.object_type} ${a.object_id ?? ""}`, JSON.stringify(a.detail)]),
-    ),
-    h("div", { class: "actions" }, newer, older),
-  );
+  // Not a live region itself (a redrawn table would be read out whole): a count is announced.
+  const entries = h("div", {}, auditTable(page, offset));
+  const live = offset === 0 ? h("p", { class: "hint" }, `Updated live, every ${AUDIT_POLL_MS / 1000} s.`) : null;
+  put(el, h("h2", {}, "Audit log"), form, error, live, entries, h("div", { class: "actions" }, newer, older));
+  if (offset !== 0) return;
+  const newest = (p) => (p.items.length ? p.items[0].id : null);
+  const poll = async () => {
+    // Gone (another view, another page or filter of this one): stop.
+    if (shown !== auditShown || !el.isConnected) return;
+    if (document.visibilityState !== "hidden") {
+      try {
+        const next = await get("/audit", query);
+        if (shown !== auditShown || !el.isConnected) return;
+        // Only the table is redrawn, and only when it changed: the filter being typed stays.
+        if (newest(next) !== newest(page) || next.total !== page.total) {
+          const added = next.total - page.total;
+          if (added > 0) announce(`${added} new audit ${added === 1 ? "entry" : "entries"}`);
+          page = next;
+          put(entries, auditTable(page, 0));
+          older.disabled = AUDIT_PAGE >= page.total;
+        }
+        showError(error, null);
+      } catch (err) {
+        showError(error, err);
+      }
+    }
+    setTimeout(poll, AUDIT_POLL_MS);
+  };
+  setTimeout(poll, AUDIT_POLL_MS);
 }

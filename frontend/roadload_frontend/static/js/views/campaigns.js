@@ -1,8 +1,9 @@
 // Campaigns: the list, the form (every METHOD.md setting, the paper's values prefilled), a
 // running campaign's live progress (SSE), and a finished one's results.
 import { API, del, get, getAll, post, watchCampaign } from "../api.js";
-import { plotBlock } from "../plots.js";
-import { announce, download, duration, field, h, num, put, sci, showError, table, when } from "../ui.js";
+import { campaignColour, plotBlock, swatch } from "../plots.js";
+import { announce, download, duration, field, h, km, num, percent, put, sci, showError, table, when } from "../ui.js";
+import { damageDefinition, helpLink } from "./help.js";
 
 export const CRITERIA = [
   ["sprung_acceleration", "body (sprung) acceleration"],
@@ -48,6 +49,45 @@ const VEHICLE_SETTINGS = [
   ["suspension_damping_factor", "Suspension damping factor", "× cs", 1, "float"],
 ];
 
+// The unit of each criterion's signal; its pseudo-damage Σ n·Δ^β is in this unit to the β
+// (roadload_service.campaigns.plots.DAMAGE_UNITS).
+const SIGNAL_UNITS = {
+  sprung_acceleration: "(m/s²)",
+  unsprung_acceleration: "(m/s²)",
+  suspension_travel: "m",
+  tyre_force: "N",
+  suspension_force: "N",
+};
+
+export function damageUnit(criterion, beta) {
+  return `${SIGNAL_UNITS[criterion] || "(signal unit)"}^${beta}`;
+}
+
+// Labels of the settings the form does not show as fields, and of the vehicle's parameters.
+const OTHER_LABELS = {
+  criteria: "Criteria",
+  band_per_m: "Band (1/m)",
+  usage_model: "Usage model",
+  s0_distribution: "S0 distribution",
+  sprung_mass_kg: "Sprung mass per payload (kg)",
+  unsprung_mass_kg: "Unsprung mass (kg)",
+  suspension_stiffness_n_per_m: "Suspension stiffness ks (N/m)",
+  suspension_damping_ns_per_m: "Suspension damping cs (N·s/m)",
+  tyre_stiffness_n_per_m: "Tyre stiffness kt (N/m)",
+};
+
+/** The form's label of a setting or vehicle parameter, e.g. "Simulated customers N". */
+export function settingLabel(name) {
+  for (const [n, l] of [...MAIN_SETTINGS, ...ADVANCED_SETTINGS, ...VEHICLE_SETTINGS]) if (n === name) return l;
+  return OTHER_LABELS[name] || name.replaceAll("_", " ");
+}
+
+function settingValue(v) {
+  if (Array.isArray(v)) return v.join(", ");
+  if (v !== null && typeof v === "object") return Object.entries(v).map(([k, x]) => `${k}: ${num(x)}`).join(", ");
+  return typeof v === "number" ? num(v, 6) : String(v);
+}
+
 export function statusText(c) {
   const pct = `${Math.round(c.progress * 100)} %`;
   return ACTIVE.has(c.status) ? `${c.status}, ${pct}` : c.status;
@@ -70,35 +110,143 @@ export function vehicleSummary(c) {
 
 // -- list ---------------------------------------------------------------------------------------
 const LIST_REFRESH_MS = 3000;
+// A succeeded campaign's summary never changes: fetched once per page load, for its D(q*).
+const summaries = new Map();
+// What the user typed and ticked survives the list's refreshes and a visit to another page.
+const listState = { text: "", status: "", picked: new Set() };
+
+function owner(c) {
+  return c.owner_name || `user #${c.owner_id}`;
+}
+
+async function designDamage(c) {
+  if (!summaries.has(c.id)) summaries.set(c.id, get(`/campaigns/${c.id}/summary`).catch(() => null));
+  const doc = await summaries.get(c.id);
+  if (!doc) return null;
+  const criterion = doc.settings.criteria[0];
+  const interval = (doc.design_quantile_interval || {})[criterion];
+  return interval ? { criterion, q: doc.settings.design_quantile, value: interval.estimate } : null;
+}
+
+function matches(c, text, status) {
+  if (status && c.status !== status) return false;
+  if (!text) return true;
+  const hay = [label(c), c.region, owner(c), c.status, vehicleSummary(c)].join(" ").toLowerCase();
+  return text
+    .toLowerCase()
+    .split(/\s+/)
+    .filter(Boolean)
+    .every((word) => hay.includes(word));
+}
 
 export async function renderList(main, ctx) {
-  const items = (await get("/campaigns", { limit: 100 })).items;
-  // While a campaign runs, the list keeps its status column current.
-  if (items.some((c) => ACTIVE.has(c.status))) {
-    const timer = setTimeout(() => {
-      if (main.isConnected) renderList(main, ctx).catch(() => {});
-    }, LIST_REFRESH_MS);
-    ctx.onLeave(() => clearTimeout(timer));
-  }
+  const filterIn = h("input", { type: "search", value: listState.text, placeholder: "name, region, owner…" });
+  const filterF = field("Filter", filterIn);
+  const statusSel = h(
+    "select",
+    {},
+    h("option", { value: "" }, "any"),
+    ["queued", "running", "succeeded", "failed", "cancelled"].map((v) => h("option", { value: v }, v)),
+  );
+  statusSel.value = listState.status;
+  const statusF = field("Status", statusSel);
+  const compareButton = h("button", { type: "button", class: "primary" }, "Compare selected");
+  const pickedText = h("span", { class: "muted", "aria-live": "polite" });
+  const body = h("div", { id: "campaign-list" });
+  let items = [];
+
+  const showPicked = () => {
+    const n = listState.picked.size;
+    compareButton.disabled = n === 0;
+    pickedText.textContent = n ? `${n} selected` : "tick finished campaigns to compare them";
+  };
+  const draw = () => {
+    const shown = items.filter((c) => matches(c, listState.text, listState.status));
+    if (items.length === 0) return put(body, h("p", { class: "muted" }, "No campaigns yet."));
+    if (shown.length === 0) return put(body, h("p", { class: "muted" }, "No campaign matches the filter."));
+    const rows = shown.map((c) => {
+      const done = c.status === "succeeded";
+      const pick = h("input", {
+        type: "checkbox",
+        "aria-label": `Select ${label(c)}`,
+        checked: listState.picked.has(c.id),
+        disabled: !done,
+        dataset: { campaign: String(c.id) },
+      });
+      pick.addEventListener("change", () => {
+        if (pick.checked) listState.picked.add(c.id);
+        else listState.picked.delete(c.id);
+        showPicked();
+      });
+      const dCell = h("span", { class: "muted" }, done ? "…" : "–");
+      if (done) {
+        designDamage(c).then((d) => {
+          dCell.className = "";
+          dCell.textContent = d ? sci(d.value) : "–";
+          if (d) dCell.title = `D(${d.q}) of ${d.criterion}`;
+        });
+      }
+      const s = c.settings || {};
+      return [
+        h("span", {}, swatch(campaignColour(c.id)), h("a", { href: `#/campaigns/${c.id}` }, label(c))),
+        // Comparing is a write (a stored comparison): viewers get no selection.
+        ctx.canWrite ? h("span", { class: "pick" }, pick) : null,
+        `${c.region} v${c.dataset_version_number}`,
+        String(s.simulations_per_situation ?? "–"),
+        s.profile_length_km === undefined ? "–" : num(s.profile_length_km),
+        dCell,
+        h("span", { class: `status ${c.status}` }, statusText(c)),
+        owner(c),
+        vehicleSummary(c),
+        when(c.created_at),
+      ];
+    });
+    put(
+      body,
+      table(
+        null,
+        ["Campaign", ctx.canWrite ? "Select" : null, "Region (dataset)", "N", "L (km)", "D(q*) first criterion", "Status", "Owner", "Vehicle", "Created"].filter(
+          (x) => x !== null,
+        ),
+        rows.map((r) => r.filter((x) => x !== null)),
+      ),
+      h("p", { class: "explain" }, "D(q*): the design-quantile pseudo-damage (q* = 0.99 by default) of the campaign's first criterion. ", helpLink("damage")),
+    );
+  };
+  const load = async () => {
+    items = (await get("/campaigns", { limit: 100 })).items;
+    // A campaign deleted since it was ticked cannot be compared.
+    for (const id of [...listState.picked]) if (!items.some((c) => c.id === id && c.status === "succeeded")) listState.picked.delete(id);
+    showPicked();
+    draw();
+    // While a campaign runs, the list keeps its status column current.
+    if (items.some((c) => ACTIVE.has(c.status))) {
+      const timer = setTimeout(() => {
+        if (main.isConnected) load().catch(() => {});
+      }, LIST_REFRESH_MS);
+      ctx.onLeave(() => clearTimeout(timer));
+    }
+  };
+  filterIn.addEventListener("input", () => {
+    listState.text = filterIn.value.trim();
+    draw();
+  });
+  statusSel.addEventListener("change", () => {
+    listState.status = statusSel.value;
+    draw();
+  });
+  compareButton.addEventListener("click", () => {
+    const ids = [...listState.picked].sort((a, b) => a - b);
+    ctx.go(`#/compare?ids=${ids.join(",")}`);
+  });
   put(
     main,
     h("h1", {}, "Campaigns"),
     ctx.canWrite ? h("p", {}, h("a", { class: "button", href: "#/campaigns/new" }, "New campaign")) : null,
-    items.length === 0
-      ? h("p", { class: "muted" }, "No campaigns yet.")
-      : table(
-          null,
-          ["Campaign", "Region (dataset)", "Vehicle", "Seed", "Status", "Created"],
-          items.map((c) => [
-            h("a", { href: `#/campaigns/${c.id}` }, label(c)),
-            `${c.region} v${c.dataset_version_number}`,
-            vehicleSummary(c),
-            String(c.seed),
-            h("span", { class: `status ${c.status}` }, statusText(c)),
-            when(c.created_at),
-          ]),
-        ),
+    h("div", { class: "row list-tools", role: "search", "aria-label": "Filter campaigns" }, filterF.wrap, statusF.wrap, ctx.canWrite ? h("div", { class: "actions" }, compareButton, pickedText) : null),
+    body,
   );
+  await load();
 }
 
 // -- form ---------------------------------------------------------------------------------------
@@ -324,10 +472,13 @@ export async function renderDetail(main, ctx, id) {
     }
   });
 
-  const settingsRows = Object.entries(c.settings).map(([k, v]) => [k, Array.isArray(v) ? v.join(", ") : String(v)]);
+  // The form's labels, with the canonical (API, CLI) name beside them for scripts and reports.
+  const named = (k) => h("span", { title: k }, settingLabel(k), " ", h("code", { class: "muted small" }, k));
+  const settingsRows = Object.entries(c.settings).map(([k, v]) => [named(k), settingValue(v)]);
+  const vehicleRows = Object.entries(c.vehicle).map(([k, v]) => [named(k), settingValue(v)]);
   put(
     main,
-    h("h1", {}, `Campaign ${label(c)}`),
+    h("h1", {}, swatch(campaignColour(c.id)), `Campaign ${label(c)}`),
     h(
       "p",
       {},
@@ -342,7 +493,7 @@ export async function renderDetail(main, ctx, id) {
       h("div", { class: "actions" }, cancel),
       actionError,
     ),
-    h("details", {}, h("summary", {}, "Settings and vehicle"), table(null, ["Setting", "Value"], settingsRows), table(null, ["Vehicle parameter", "Value"], Object.entries(c.vehicle).map(([k, v]) => [k, typeof v === "object" ? JSON.stringify(v) : String(v)]))),
+    h("details", {}, h("summary", {}, "Settings and vehicle"), table(null, ["Setting", "Value"], settingsRows), table(null, ["Vehicle parameter", "Value"], vehicleRows)),
     results,
   );
   show(c);
@@ -395,13 +546,15 @@ async function renderResults(el, ctx, c) {
       download(`${API}/campaigns/${c.id}/results`, "Result (JSON)", `${stem}.json`),
       download(`${API}/campaigns/${c.id}/results.csv`, "Virtual customers (CSV)", `${stem}-customers.csv`),
       download(`${API}/campaigns/${c.id}/simulations.csv`, "Simulated profiles (CSV)", `${stem}-simulations.csv`),
+      download(`${API}/campaigns/${c.id}/report.html`, "Download report (HTML, prints to PDF)", `${stem}-report.html`),
       doc.customer_arrays
         ? download(`${API}/campaigns/${c.id}/result.json.customers.bin`, "Customer arrays (binary, beside the JSON)", `${stem}.json.customers.bin`)
         : null,
     ),
+    damageDefinition(doc.settings.basquin_beta, criteria.map((cr) => `${damageUnit(cr, doc.settings.basquin_beta)} for ${cr}`).join(", ")),
     table(
-      `Population damage quantiles (β = ${doc.settings.basquin_beta}, at ${doc.settings.mileage_km} km)`,
-      ["Quantile", ...criteria],
+      `Population pseudo-damage quantiles (β = ${doc.settings.basquin_beta}, at ${km(doc.settings.mileage_km)} km)`,
+      ["Quantile", ...criteria.map((cr) => `${cr}, ${damageUnit(cr, doc.settings.basquin_beta)}`)],
       [
         ...quantileKeys.map((k) => [`${Number(k) * 100} %`, ...criteria.map((cr) => sci(doc.quantiles[cr][k]))]),
         [
@@ -413,11 +566,81 @@ async function renderResults(el, ctx, c) {
         ],
       ],
     ),
+    await lifeBlock(c, criteria),
     h("div", { class: "grid" }, criteria.map((cr) => plotBlock(`Quantile plot: ${cr}`, `/campaigns/${c.id}/plots/quantile?criterion=${cr}`, `${stem}-quantile-${cr}`))),
     h("div", { class: "grid" }, plotBlock("Damage share per life situation", `/campaigns/${c.id}/plots/contributions`, `${stem}-contributions`), ...criteria.map((cr) => plotBlock(`Convergence: ${cr}`, `/campaigns/${c.id}/plots/convergence?criterion=${cr}`, `${stem}-convergence-${cr}`))),
     drillDown(c, criteria),
     customerPages(c, criteria),
     variant,
+  );
+}
+
+/**
+ * The fatigue life of each population quantile, against the campaign's own D(q*) and against a
+ * chosen reference campaign's (GET /campaigns/{id}/life); the interval of the ratio is a
+ * comparison's, one click away.
+ */
+async function lifeBlock(c, criteria) {
+  const others = (await getAll("/campaigns", { status: "succeeded" })).filter(
+    (o) => o.settings.mileage_km === c.settings.mileage_km && o.settings.basquin_beta === c.settings.basquin_beta,
+  );
+  const refSel = h(
+    "select",
+    { name: "life_reference" },
+    h("option", { value: String(c.id) }, "this campaign (its own target)"),
+    others.filter((o) => o.id !== c.id).map((o) => h("option", { value: String(o.id) }, label(o))),
+  );
+  const critSel = h("select", { name: "life_criterion" }, criteria.map((cr) => h("option", { value: cr }, cr)));
+  const out = h("div", { "aria-live": "polite" });
+  const error = h("p", { class: "error", role: "alert" });
+  const pct = (k) => `${Math.round(Number(k) * 1000) / 10} %`;
+  const load = async () => {
+    showError(error, null);
+    try {
+      const t = await get(`/campaigns/${c.id}/life`, { criterion: critSel.value, reference_campaign_id: refSel.value });
+      const own = t.reference.campaign_id === c.id;
+      const rows = [
+        [h("span", {}, swatch(campaignColour(c.id)), `own target D(${t.design_quantile}) = ${sci(t.own.target_damage)}`), ...t.quantiles.map((k) => km(t.own.life_km[k]))],
+      ];
+      if (!own) {
+        rows.push([
+          h("span", {}, swatch(t.reference.color), `${t.reference.label}'s D(${t.design_quantile}) = ${sci(t.reference.target_damage)}`),
+          ...t.quantiles.map((k) => km(t.reference.life_km[k])),
+        ]);
+      }
+      put(
+        out,
+        table(
+          `Mean fatigue life (km) of the customers at each population quantile, ${t.criterion}`,
+          ["Target damage R_t", ...t.quantiles.map(pct)],
+          rows,
+        ),
+        h(
+          "p",
+          { class: "explain" },
+          `M_fl(q) = R_t / D(q) · ${km(t.mileage_km)} km. `,
+          own
+            ? `Against its own target the design customer (${pct(t.design_quantile)}) lives exactly the target mileage. `
+            : `Against ${t.reference.label}, this campaign's design customer lives ${percent(t.life_ratio)} of the reference's life (${km(t.reference.design_life_km)} km). For the interval of that ratio, `,
+          own ? null : h("a", { href: `#/compare?ids=${[t.reference.campaign_id, c.id].join(",")}&reference=${t.reference.campaign_id}` }, "compare the two"),
+          own ? null : ". ",
+          helpLink("life"),
+        ),
+      );
+    } catch (err) {
+      showError(error, err);
+    }
+  };
+  refSel.addEventListener("change", load);
+  critSel.addEventListener("change", load);
+  await load();
+  return h(
+    "section",
+    { id: "life" },
+    h("h2", {}, "Fatigue life"),
+    h("div", { class: "row" }, field("Reference (sets the target)", refSel).wrap, field("Criterion", critSel).wrap),
+    out,
+    error,
   );
 }
 
@@ -472,6 +695,7 @@ function customerPages(c, criteria) {
     "section",
     { id: "customers" },
     h("h2", {}, "Virtual customers"),
+    h("p", { class: "explain" }, "Each virtual customer is a usage drawn from the region's survey, applied to one simulated customer's damages, at the target mileage. ", helpLink("virtual")),
     h("div", { class: "row" }, field("Order", order).wrap, field("Criterion", sel).wrap),
     out,
     h("div", { class: "actions", role: "group", "aria-label": "Customer pages" }, prev, next),
@@ -519,7 +743,13 @@ function drillDown(c, criteria) {
   return h(
     "section",
     { id: "drilldown" },
-    h("h2", {}, "Most severe simulated customers"),
+    h("h2", {}, "Most damaging simulated profiles"),
+    h(
+      "p",
+      { class: "explain" },
+      "A simulated profile is one simulated customer's road in one life situation, at length L. A virtual customer (the table above) mixes one simulated customer's 15 situations by its usage, so the most severe virtual customers are not these rows. ",
+      helpLink("simulated"),
+    ),
     h("div", { class: "row" }, field("Criterion", sel).wrap, field("How many", countIn).wrap),
     out,
     error,

@@ -473,6 +473,7 @@ async function renderResults(el, ctx, s) {
       "div",
       { class: "actions", role: "group", "aria-label": "Downloads" },
       download(`${API}/studies/${s.id}/results`, "Study (JSON)", `${stem}.json`),
+      download(`${API}/studies/${s.id}/report.html`, "Download report (HTML, prints to PDF)", `${stem}-report.html`),
     ),
     h(
       "p",

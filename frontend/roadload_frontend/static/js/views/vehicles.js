@@ -27,7 +27,7 @@ export async function render(main, ctx) {
     `${v.name} (#${v.id})`,
     PAYLOADS.map((p) => num(v.sprung_mass_kg[p])).join(" / "),
     ...PARAMS.map(([k]) => num(v[k], 6)),
-    v.shared ? "shared" : `user #${v.owner_id}`,
+    v.shared ? "shared" : v.owner_name,
     ctx.canWrite
       ? h("button", { type: "button", onclick: () => put(formSlot, vehicleForm(ctx, { ...v, name: `${v.name} copy` }, `Duplicate of ${v.name}`)) }, "Duplicate and modify")
       : "",
