@@ -562,7 +562,7 @@ def _read_csv(
     if len(header) < 2 and sample_rate is None:
         raise _fail(
             f"header has one column {header[0]!r}: wrong delimiter {delimiter!r}? "
-            "(give --delimiter, or a sample rate for a file without a time column)"
+            "(choose the delimiter, or give a sample rate for a file without a time column)"
         )
     if any(not h for h in header):
         raise _fail("header has an empty channel name")

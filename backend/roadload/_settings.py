@@ -37,7 +37,21 @@ SettingKind = Literal["int", "float", "float_pair", "choice", "names"]
 
 
 class SettingsError(ValueError):
-    """A campaign setting is missing, of the wrong type or out of range."""
+    """A campaign setting is missing, of the wrong type or out of range.
+
+    Parameters
+    ----------
+    message : str
+        What is wrong, naming the setting.
+    field : str, optional
+        The canonical name of the setting at fault (``"simulations_per_situation"``), for the
+        API's ``errors[].field`` and the dashboard's placing beside a field; None when no one
+        setting is at fault.
+    """
+
+    def __init__(self, message: str, *, field: str | None = None) -> None:
+        super().__init__(message)
+        self.field = field
 
 
 def _finite(v: Any) -> bool:
@@ -377,7 +391,7 @@ class CampaignSettings:
         def need(ok: bool, name: str, what: str) -> None:
             if not ok:
                 value = getattr(self, name)
-                raise SettingsError(f"{name} must be {what} (got {value!r})")
+                raise SettingsError(f"{name} must be {what} (got {value!r})", field=name)
 
         for s in declared_settings(type(self)):
             need(s.info.accepts(getattr(self, s.name)), s.name, s.info.requirement())
@@ -425,7 +439,10 @@ class CampaignSettings:
         """
         model = self.usage_model or ("survey" if has_survey_rows else "dirichlet")
         if model == "survey" and not has_survey_rows:
-            raise SettingsError("usage_model 'survey' needs individual survey rows in the dataset")
+            raise SettingsError(
+                "usage_model 'survey' needs individual survey rows in the dataset",
+                field="usage_model",
+            )
         m = self.virtual_customers if self.virtual_customers is not None else surveyed_customers
         return dataclasses.replace(self, usage_model=model, virtual_customers=m)
 
@@ -450,7 +467,7 @@ class CampaignSettings:
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(data) - known)
         if unknown:
-            raise SettingsError(f"unknown setting(s): {', '.join(unknown)}")
+            raise SettingsError(f"unknown setting(s): {', '.join(unknown)}", field=unknown[0])
         kwargs = dict(data)
         for s in declared_settings(cls):
             v = kwargs.get(s.name)

@@ -119,6 +119,10 @@ def create_app(settings: Settings | None = None, *, engine: Engine | None = None
         title="roadload",
         version="1",
         summary="Road-load datasets, vehicles, measurements and usage-based campaigns.",
+        description=(
+            "Errors are `application/problem+json`. A 422 lists `errors: [{field, message}]`: "
+            "`field` is the canonical name of the input at fault (null when no one input is)."
+        ),
         # Served by install_docs from local files: FastAPI's own pages load a CDN's.
         docs_url=None,
         openapi_url="/openapi.json",

@@ -93,6 +93,8 @@ async def page_params(
             title="Validation failed",
             errors=[
                 {
+                    "field": "limit",
+                    "message": f"must be at most {settings.pagination_max_limit}",
                     "loc": "query.limit",
                     "msg": f"must be at most {settings.pagination_max_limit}",
                     "type": "less_than_equal",

@@ -3,6 +3,10 @@
 Every 4xx/5xx the service sends goes through these handlers, so clients parse one shape:
 ``{"type", "title", "status", "detail", ...extra}``. Bodies never carry tracebacks: an unexpected
 exception is logged here and answered with a generic 500.
+
+Every 422 also carries ``errors: [{"field", "message", ...}]``: ``field`` is the canonical name
+of the input at fault (a body field or a campaign setting, ``"simulations_per_situation"``;
+``null`` when no one input is), so a client places each message beside its own field.
 """
 
 from __future__ import annotations
@@ -94,27 +98,76 @@ def problem_response(
         "status": status,
         "detail": detail,
     }
+    if status == 422 and "errors" not in extra:
+        # A 422 raised with one message names its field (or none) the same way a failed
+        # validation does, so clients read one shape.
+        body["errors"] = [{"field": extra.pop("field", None), "message": detail}]
     body.update(extra)
     return JSONResponse(
         jsonable_encoder(body), status_code=status, headers=headers, media_type=PROBLEM_JSON
     )
 
 
-def validation_errors(errors: Sequence[Any]) -> list[dict[str, Any]]:
-    """Return Pydantic/FastAPI errors as ``[{"loc": "body.name", "msg": ..., "type": ...}]``.
+_REQUEST_PARTS = frozenset({"body", "query", "path", "header", "cookie", "form", "metadata"})
+"""First parts of a ``loc`` that say where in the request, not which field.
 
-    Only the location, message and type are kept: Pydantic's ``input`` and ``ctx`` may echo
-    submitted secrets (a password) back to the client.
+``metadata`` is the JSON part of a measurement upload: its members are the fields.
+"""
+
+
+def error_field(loc: Sequence[Any]) -> str | None:
+    """Return the canonical field name of a validation ``loc``, or None for the whole body.
+
+    ``("body", "band_per_m", 1)`` → ``"band_per_m"``; ``("query", "limit")`` → ``"limit"``;
+    ``("body",)`` → None. Only the top-level name is kept: it is what a form labels.
+    """
+    parts = [str(part) for part in loc]
+    if parts and parts[0] in _REQUEST_PARTS:
+        parts = parts[1:]
+    return parts[0] if parts else None
+
+
+def validation_errors(errors: Sequence[Any]) -> list[dict[str, Any]]:
+    """Return Pydantic/FastAPI errors as ``[{"field", "message", "loc", "msg", "type"}]``.
+
+    ``field`` is the canonical name (`error_field`), ``message`` the message; ``loc``
+    (``"body.name"``) and ``msg`` are kept for clients that read them. Only the location,
+    message and type are kept: Pydantic's ``input`` and ``ctx`` may echo submitted secrets
+    (a password) back to the client.
     """
     out = []
     for err in errors:
-        loc = ".".join(str(part) for part in err.get("loc", ()))
-        out.append({"loc": loc, "msg": str(err.get("msg", "")), "type": str(err.get("type", ""))})
+        parts = tuple(err.get("loc", ()))
+        loc = ".".join(str(part) for part in parts)
+        msg = str(err.get("msg", ""))
+        out.append(
+            {
+                "field": error_field(parts),
+                "message": msg,
+                "loc": loc,
+                "msg": msg,
+                "type": str(err.get("type", "")),
+            }
+        )
     return out
+
+
+def _with_fields(errors: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    # Errors built by hand ({"loc": "body.name", "msg": ...}) get the `field` and `message`
+    # members `validation_errors` gives, so every 422 lists its errors in one shape.
+    return [
+        {
+            "field": error_field(str(e.get("loc", "")).split(".")) if e.get("loc") else None,
+            "message": str(e.get("msg", "")),
+            **e,
+        }
+        for e in errors
+    ]
 
 
 def validation_problem(errors: list[dict[str, Any]]) -> JSONResponse:
     """Return the 422 problem listing ``errors`` (as produced by `validation_errors`)."""
+    errors = _with_fields(errors)
     detail = "; ".join(f"{e['loc']}: {e['msg']}" if e["loc"] else e["msg"] for e in errors)
     return problem_response(
         422, detail or "invalid request", title="Validation failed", errors=errors
@@ -127,6 +180,7 @@ def validation_problem_error(errors: list[dict[str, Any]]) -> ProblemError:
     For validation a view does itself (a body it parses, a form's fields): the client gets
     the same ``detail`` and ``errors`` as from a failed FastAPI validation.
     """
+    errors = _with_fields(errors)
     detail = "; ".join(f"{e['loc']}: {e['msg']}" if e["loc"] else e["msg"] for e in errors)
     return ProblemError(422, detail or "invalid request", title="Validation failed", errors=errors)
 

@@ -126,7 +126,7 @@ def _resolve_version(
             raise CampaignNotFoundError(f"no region {region_id}")
         region = row.name
     if region is None:
-        raise CampaignInputError("give a region or a dataset version")
+        raise CampaignInputError("give a region or a dataset version", field="region")
     try:
         return get_version(session, region)
     except NotFoundError as exc:
@@ -248,27 +248,33 @@ def _create(
         )
         effective = effective_vehicle(base_vehicle, overrides, resolved)
     except (ValueError, TypeError) as exc:
-        raise CampaignInputError(str(exc)) from None
+        raise CampaignInputError(str(exc), field=getattr(exc, "field", None)) from None
     n = resolved.simulations_per_situation
     m = int(resolved.virtual_customers or 0)
     if n > settings.max_simulations_per_situation:
         raise CampaignInputError(
             f"simulations_per_situation must be at most {settings.max_simulations_per_situation}"
-            f" on this service (got {n})"
+            f" on this service (got {n})",
+            field="simulations_per_situation",
         )
     if m > settings.max_virtual_customers:
         raise CampaignInputError(
             f"virtual_customers must be at most {settings.max_virtual_customers} on this service"
-            f" (got {m})"
+            f" (got {m})",
+            field="virtual_customers",
         )
     if seed is None:
         # 63 bits: fits PostgreSQL's signed BIGINT, and numpy accepts any non-negative int.
         seed = secrets.randbits(63)
     if not isinstance(seed, int) or isinstance(seed, bool) or not 0 <= seed < 2**63:
-        raise CampaignInputError(f"seed must be a whole number from 0 to 2**63-1, got {seed!r}")
+        raise CampaignInputError(
+            f"seed must be a whole number from 0 to 2**63-1, got {seed!r}", field="seed"
+        )
     size = default_chunk_size(n) if chunk_size is None else chunk_size
     if not isinstance(size, int) or isinstance(size, bool) or size < 1:
-        raise CampaignInputError(f"chunk_size must be a whole number >= 1, got {chunk_size!r}")
+        raise CampaignInputError(
+            f"chunk_size must be a whole number >= 1, got {chunk_size!r}", field="chunk_size"
+        )
     plan = chunk_plan(n, size)
 
     job = Job(kind=JobKind.CAMPAIGN.value, status=JobStatus.QUEUED.value, owner_id=owner_id)

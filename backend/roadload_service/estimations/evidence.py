@@ -132,8 +132,9 @@ def accept_estimation(
         raise EstimationInputError(f"estimation {row.id}: its measurement was deleted")
     if measurement.region_id is None or measurement.road_type is None:
         raise EstimationInputError(
-            f"measurement {measurement.id} has no region or road type; set them with PATCH "
-            f"/measurements/{measurement.id} first"
+            f"measurement {measurement.id} has no region or road type; set them on the "
+            "recording's page first",
+            field="region_id" if measurement.region_id is None else "road_type",
         )
     if not confirm and (row.theta is None or not math.isfinite(row.theta)):
         region = session.get(Region, measurement.region_id)

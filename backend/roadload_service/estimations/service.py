@@ -113,8 +113,9 @@ def create_estimation(
         parsing.effective_channel_map(measurement.summary, measurement.channel_map)
     except MeasurementError as exc:
         raise EstimationInputError(
-            f"measurement {measurement_id}: {exc} (set its channel_map with PATCH "
-            f"/measurements/{measurement_id})"
+            f"measurement {measurement_id}: {exc} (set its channel map on the recording's page "
+            "first)",
+            field="channel_map",
         ) from None
     if payload not in PAYLOADS:
         raise EstimationInputError(f"payload must be one of {', '.join(PAYLOADS)}")

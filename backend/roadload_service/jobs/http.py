@@ -61,7 +61,9 @@ def service_errors(
     except not_found as exc:
         raise ProblemError(not_found_status, str(exc)) from None
     except invalid as exc:
-        raise ProblemError(422, str(exc), title=invalid_title) from None
+        # An input error naming its field (`JobInputError.field`) reports it as errors[].field.
+        field = getattr(exc, "field", None)
+        raise ProblemError(422, str(exc), title=invalid_title, field=field) from None
     except JobStateError as exc:
         raise ProblemError(409, str(exc)) from None
 

@@ -35,7 +35,20 @@ class JobStateError(RuntimeError):
 
 
 class JobInputError(ValueError):
-    """A job's inputs are invalid (a user-readable message; an HTTP 422)."""
+    """A job's inputs are invalid (a user-readable message; an HTTP 422).
+
+    Parameters
+    ----------
+    message : str
+        What is wrong, in the user's words.
+    field : str, optional
+        The canonical name of the input at fault (a body field or a setting), reported as the
+        problem's ``errors[].field``; None when no one input is at fault.
+    """
+
+    def __init__(self, message: str, *, field: str | None = None) -> None:
+        super().__init__(message)
+        self.field = field
 
 
 class JobNotFoundError(LookupError):
