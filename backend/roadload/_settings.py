@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -47,11 +47,23 @@ class SettingsError(ValueError):
         The canonical name of the setting at fault (``"simulations_per_situation"``), for the
         API's ``errors[].field`` and the dashboard's placing beside a field; None when no one
         setting is at fault.
+    errors : sequence of (str, str), optional
+        Every setting at fault with its message, ``field``'s first, when several are (the
+        dashboard shows them all at once); default: ``field`` and ``message`` alone.
     """
 
-    def __init__(self, message: str, *, field: str | None = None) -> None:
+    def __init__(
+        self,
+        message: str,
+        *,
+        field: str | None = None,
+        errors: Sequence[tuple[str, str]] | None = None,
+    ) -> None:
         super().__init__(message)
         self.field = field
+        self.errors: tuple[tuple[str | None, str], ...] = (
+            tuple(errors) if errors else ((field, message),)
+        )
 
 
 def _finite(v: Any) -> bool:
@@ -388,13 +400,22 @@ class CampaignSettings:
         declaration order; then the rules across settings.
         """
 
+        def message(name: str, what: str) -> str:
+            return f"{name} must be {what} (got {getattr(self, name)!r})"
+
         def need(ok: bool, name: str, what: str) -> None:
             if not ok:
-                value = getattr(self, name)
-                raise SettingsError(f"{name} must be {what} (got {value!r})", field=name)
+                raise SettingsError(message(name, what), field=name)
 
-        for s in declared_settings(type(self)):
-            need(s.info.accepts(getattr(self, s.name)), s.name, s.info.requirement())
+        # Every setting bad on its own is named at once (a form marks them all); the rules
+        # across settings need each one valid, so they come after.
+        bad = [
+            (s.name, message(s.name, s.info.requirement()))
+            for s in declared_settings(type(self))
+            if not s.info.accepts(getattr(self, s.name))
+        ]
+        if bad:
+            raise SettingsError(bad[0][1], field=bad[0][0], errors=bad)
         band = self.band_per_m
         need(
             band[1] <= 0.5 / self.spatial_step_m * (1 + 1e-12),

@@ -31,7 +31,7 @@ from sqlalchemy.orm import Session, sessionmaker
 # Every table, so relationships and foreign keys to users, vehicles... resolve in a worker
 # process that imports nothing else of the service.
 import roadload_service.models  # noqa: F401
-from roadload import VEHICLE_FACTORS, CampaignSettings, effective_vehicle
+from roadload import VEHICLE_FACTORS, CampaignSettings, SettingsError, effective_vehicle
 from roadload import Vehicle as CoreVehicle
 from roadload_service.audit.service import record
 from roadload_service.campaigns.models import (
@@ -248,7 +248,13 @@ def _create(
         )
         effective = effective_vehicle(base_vehicle, overrides, resolved)
     except (ValueError, TypeError) as exc:
-        raise CampaignInputError(str(exc), field=getattr(exc, "field", None)) from None
+        # A SettingsError names its settings; other errors of the vehicle's checks do not.
+        named = exc if isinstance(exc, SettingsError) else None
+        raise CampaignInputError(
+            str(exc),
+            field=named.field if named else None,
+            errors=named.errors if named else None,
+        ) from None
     n = resolved.simulations_per_situation
     m = int(resolved.virtual_customers or 0)
     if n > settings.max_simulations_per_situation:

@@ -61,9 +61,12 @@ def service_errors(
     except not_found as exc:
         raise ProblemError(not_found_status, str(exc)) from None
     except invalid as exc:
-        # An input error naming its field (`JobInputError.field`) reports it as errors[].field.
-        field = getattr(exc, "field", None)
-        raise ProblemError(422, str(exc), title=invalid_title, field=field) from None
+        # An input error naming its fields (`JobInputError.errors`) lists them as errors[].
+        pairs = getattr(exc, "errors", None)
+        if not isinstance(pairs, tuple) or not pairs:  # not a JobInputError's (field, text)s
+            pairs = ((getattr(exc, "field", None), str(exc)),)
+        errors = [{"field": name, "message": text} for name, text in pairs]
+        raise ProblemError(422, str(exc), title=invalid_title, errors=errors) from None
     except JobStateError as exc:
         raise ProblemError(409, str(exc)) from None
 

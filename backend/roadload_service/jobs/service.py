@@ -7,6 +7,7 @@ cannot overwrite each other's terminal status; the first wins and the others cha
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any, TypeVar
 
 from sqlalchemy import select, update
@@ -44,11 +45,21 @@ class JobInputError(ValueError):
     field : str, optional
         The canonical name of the input at fault (a body field or a setting), reported as the
         problem's ``errors[].field``; None when no one input is at fault.
+    errors : sequence of (str or None, str), optional
+        Every input at fault with its message when several are (``SettingsError.errors``);
+        default: ``field`` and ``message`` alone.
     """
 
-    def __init__(self, message: str, *, field: str | None = None) -> None:
+    def __init__(
+        self,
+        message: str,
+        *,
+        field: str | None = None,
+        errors: Sequence[tuple[str | None, str]] | None = None,
+    ) -> None:
         super().__init__(message)
         self.field = field
+        self.errors = tuple(errors) if errors else ((field, message),)
 
 
 class JobNotFoundError(LookupError):

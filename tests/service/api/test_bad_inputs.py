@@ -722,5 +722,13 @@ def test_values_the_database_cannot_hold_are_a_4xx_and_store_nothing(
         f"{V1}/vehicles", json={**VEHICLE, "name": "nul\u0000name"}, headers=admin.headers
     )
     problem = assert_problem(named, 422, f"body.name: {NUL_RULE}")
-    assert problem["errors"] == [{"loc": "body.name", "msg": NUL_RULE, "type": "string_nul"}]
+    assert problem["errors"] == [
+        {
+            "field": "name",
+            "message": NUL_RULE,
+            "loc": "body.name",
+            "msg": NUL_RULE,
+            "type": "string_nul",
+        }
+    ]
     assert _snapshot(engine, settings.data_dir) == before

@@ -88,3 +88,22 @@ def test_a_422_without_one_field_still_lists_its_message(
     body = assert_problem(response, 422)
     assert body["errors"][0]["message"], body
     assert "field" in body["errors"][0]
+
+
+def test_every_bad_setting_is_named_at_once(client: StrictClient, engineer: Actor) -> None:
+    # Three settings each out of range on its own: one answer lists all three, so a form
+    # marks them together; the detail stays the first one's message.
+    response = client.post(
+        f"{V1}/campaigns",
+        json={
+            "region": "A",
+            "simulations_per_situation": 0,
+            "profile_length_km": -1.0,
+            "design_quantile": 1.5,
+        },
+        headers=engineer.headers,
+    )
+    body = assert_problem(response, 422, "simulations_per_situation must be")
+    fields = _fields(body)
+    assert {"simulations_per_situation", "profile_length_km", "design_quantile"} == set(fields)
+    assert fields["simulations_per_situation"] == body["detail"]
