@@ -394,9 +394,9 @@ def test_form_shows_the_api_error_next_to_the_field(session: Session) -> None:
     n = page.get_by_label("Simulated customers N")
     n.fill("0")
     page.get_by_role("button", name="Start campaign").click()
-    # The service's own check, in its words, under the field it names.
+    # The service's own check, under the field it names, which it calls by its label.
     n_error = page.locator(f"#{n.get_attribute('id')}-err")
-    n_error.get_by_text("simulations_per_situation must be a whole number >= 1").wait_for()
+    n_error.get_by_text("Simulated customers N must be a whole number >= 1").wait_for()
     assert n.get_attribute("aria-invalid") == "true"
     n.fill("8")
     page.get_by_text("Advanced settings").click()
@@ -429,6 +429,8 @@ def test_cancel_a_running_campaign(session: Session, server: Server) -> None:
         "() => Number(document.querySelector('progress').value) > 0", timeout=60_000
     )
     screenshot(page, "campaign-running")
+    # Cancelling asks for confirmation (issue 15): accepted here.
+    page.once("dialog", lambda dialog: dialog.accept())
     page.get_by_role("button", name="Cancel campaign").click()
     page.wait_for_function(
         "() => document.querySelector(\"section[aria-label='Progress'] .status\")"

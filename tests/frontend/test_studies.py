@@ -151,7 +151,7 @@ def test_a_study_from_the_form_and_a_variant_as_campaign(session: Session, serve
     k_row = [t.split("=")[0] for t in PRESETS["paper_assumptions"]].index("roads_per_situation")
     k_levels = page.get_by_label(f"Factor {k_row + 1} levels")
     k_error = page.locator(f"#{k_levels.get_attribute('id')}-err")
-    k_error.get_by_text("roads_per_situation").wait_for()
+    k_error.get_by_text("Roads per situation k").wait_for()
     assert k_levels.get_attribute("aria-invalid") == "true"
     # Removed one by one, the rows renumber: the first is always "Factor 1".
     while page.locator("select[name=factor_name]").count():

@@ -37,7 +37,63 @@ export function put(el, ...children) {
   return el;
 }
 
-/** A labelled field: returns {wrap, input, error}; the error text is tied to the input. */
+// The form's label of each canonical field name the API reports (errors[].field, or a name in
+// a message): filled by `field` from its inputs' names, and by views for names no input has.
+const LABELS = new Map();
+
+/** Name the label of canonical API field names the form shows under other names. */
+export function registerLabels(labels) {
+  for (const [name, text] of Object.entries(labels)) LABELS.set(name, text);
+}
+
+/** The dashboard's label of an API field name ("simulations_per_situation" → "Simulated customers N"). */
+export function fieldLabel(name) {
+  return LABELS.get(name) || String(name).replaceAll("_", " ");
+}
+
+/**
+ * An API message in the dashboard's words: field names as the form labels them, no request
+ * part ("body.password: …"), no endpoint or HTTP verb, no command-line flag. The server's
+ * own messages avoid these; this is for what a client's request schema still says.
+ */
+export function plainWords(text) {
+  let out = String(text);
+  out = out.replace(/\b(?:body|query|path|metadata)\.([A-Za-z_][\w]*)(?:\.[\w%]+)*/g, (_, name) => fieldLabel(name));
+  out = out.replace(/\s*\b(?:with |by |using )?(?:GET|POST|PATCH|PUT|DELETE) \/[\w/{}.%-]*/g, "");
+  out = out.replace(/(^|[\s(])--([a-z][\w-]*)/g, (_, pre, flag) => `${pre}the ${flag.replaceAll("-", " ")} choice`);
+  // Longest names first: "speed_min_kmh" before "speed".
+  const names = [...LABELS.keys()].filter((n) => n.includes("_")).sort((a, b) => b.length - a.length);
+  for (const n of names) out = out.replace(new RegExp(`\\b${n}\\b`, "g"), LABELS.get(n));
+  return out;
+}
+
+/** A field name of one API error: `field`, else the name in its `loc` ("body.name"). */
+export function errorField(e) {
+  if (e.field) return e.field;
+  const parts = String(e.loc || "").split(".").filter(Boolean);
+  if (parts.length && ["body", "query", "path", "metadata"].includes(parts[0])) parts.shift();
+  return parts[0] || null;
+}
+
+/** The text of an error for the user: each field's messages under its label, in plain words. */
+export function errorText(err) {
+  if (!err) return "";
+  const list = (err.errors || []).filter((e) => e.message || e.msg);
+  if (!list.some((e) => errorField(e))) return plainWords(err.message || String(err));
+  return list
+    .map((e) => {
+      const name = errorField(e);
+      const msg = plainWords(e.message || e.msg);
+      // A message naming its own field ("N must be at most …") needs no label before it.
+      return !name || msg.includes(fieldLabel(name)) ? msg : `${fieldLabel(name)}: ${msg}`;
+    })
+    .join("; ");
+}
+
+/**
+ * A labelled field: returns {wrap, input, error}; the error text is tied to the input and
+ * cleared as soon as the user changes the input (a fixed field shows no stale error).
+ */
 export function field(labelText, input, hintText) {
   const id = input.id || nextId("in");
   input.id = id;
@@ -45,13 +101,17 @@ export function field(labelText, input, hintText) {
   const hint = hintText ? h("span", { class: "hint", id: `${id}-hint` }, hintText) : null;
   input.setAttribute("aria-describedby", [hint && hint.id, error.id].filter(Boolean).join(" "));
   const wrap = h("div", { class: "field" }, h("label", { for: id }, labelText), hint, input, error);
+  const name = input.getAttribute("name");
+  if (name && !LABELS.has(name)) LABELS.set(name, String(labelText));
+  const clear = () => showError(error, null, input);
+  input.addEventListener("input", clear);
+  input.addEventListener("change", clear);
   return { wrap, input, error };
 }
 
 /** Show an API error (or clear it with null) in `target`, marking `input` invalid if given. */
 export function showError(target, err, input) {
-  const text = err ? (err.message || String(err)) : "";
-  target.textContent = text;
+  target.textContent = errorText(err);
   if (input) input.setAttribute("aria-invalid", err ? "true" : "false");
 }
 

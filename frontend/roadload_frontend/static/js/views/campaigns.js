@@ -2,7 +2,7 @@
 // running campaign's live progress (SSE), and a finished one's results.
 import { API, del, get, getAll, post, watchCampaign } from "../api.js";
 import { campaignColour, plotBlock, swatch } from "../plots.js";
-import { announce, download, duration, field, h, km, num, percent, put, sci, showError, table, when } from "../ui.js";
+import { announce, download, duration, errorField, field, h, km, num, percent, plainWords, put, registerLabels, sci, showError, table, when } from "../ui.js";
 import { damageDefinition, helpLink } from "./help.js";
 
 export const CRITERIA = [
@@ -16,8 +16,8 @@ const ACTIVE = new Set(["queued", "running"]);
 
 // [name, label, hint, paper default, kind]; kind "int" | "float". METHOD.md's table.
 const MAIN_SETTINGS = [
-  ["simulations_per_situation", "Simulated customers N", "each drives all 15 life situations", 50, "int"],
-  ["profile_length_km", "Profile length L (km)", "per simulated road", 20, "float"],
+  ["simulations_per_situation", "Simulated customers N", "required; each drives all 15 life situations", 50, "int"],
+  ["profile_length_km", "Profile length L (km)", "required; per simulated road", 20, "float"],
   ["virtual_customers", "Virtual customers M", "blank: the region's survey size", "", "int"],
   ["mileage_km", "Target mileage (km)", "life of the design customer", 200000, "float"],
   ["design_quantile", "Design quantile q*", "population quantile of the target", 0.99, "float"],
@@ -75,6 +75,9 @@ const OTHER_LABELS = {
   suspension_damping_ns_per_m: "Suspension damping cs (N·s/m)",
   tyre_stiffness_n_per_m: "Tyre stiffness kt (N/m)",
 };
+
+registerLabels(OTHER_LABELS);
+for (const [n, l] of [...MAIN_SETTINGS, ...ADVANCED_SETTINGS, ...VEHICLE_SETTINGS]) registerLabels({ [n]: l });
 
 /** The form's label of a setting or vehicle parameter, e.g. "Simulated customers N". */
 export function settingLabel(name) {
@@ -250,9 +253,15 @@ export async function renderList(main, ctx) {
 }
 
 // -- form ---------------------------------------------------------------------------------------
+// The size of a campaign is asked for, never implied: a blank N or L would run the paper's
+// full size (N = 50, L = 20 km), minutes of work the user did not choose.
+const REQUIRED_SIZES = { simulations_per_situation: "N = 50", profile_length_km: "L = 20 km" };
+
 function numberInput(name, value, kind) {
   return h("input", {
     name,
+    required: name in REQUIRED_SIZES,
+    "aria-required": name in REQUIRED_SIZES ? "true" : undefined,
     type: "number",
     step: kind === "int" ? "1" : "any",
     inputmode: kind === "int" ? "numeric" : "decimal",
@@ -377,6 +386,7 @@ export async function renderForm(main, ctx) {
     e.preventDefault();
     for (const f of Object.values(errors)) showError(f.error, null, f.input);
     showError(submitError, null);
+    if (!sizesGiven(form, errors)) return showError(submitError, { message: "Check the fields marked above." });
     const body = collect(form);
     const button = form.querySelector('button[type="submit"]');
     button.disabled = true;
@@ -392,6 +402,22 @@ export async function renderForm(main, ctx) {
   });
   put(main, form);
   await loadVersions();
+}
+
+/**
+ * Mark a blank N or L beside its field; true when both are given. A blank size is not sent
+ * (the server would fill in the paper's), so the user chooses it.
+ */
+export function sizesGiven(form, fields) {
+  let ok = true;
+  for (const [name, paper] of Object.entries(REQUIRED_SIZES)) {
+    const input = form.elements[name];
+    if (input && input.value.trim() === "") {
+      ok = false;
+      showError(fields[name].error, { message: `Required: give a value (the paper's ${paper}; smaller runs faster).` }, fields[name].input);
+    }
+  }
+  return ok;
 }
 
 /** The POST /campaigns body of a form made of `campaignFields`. */
@@ -415,26 +441,45 @@ export function collect(form) {
   return body;
 }
 
-/** Put a 422's per-field messages next to their fields; everything else next to the button. */
+/**
+ * Put a 422's per-field messages next to their fields, all at once and each once; what names
+ * no field of the form goes next to the button (`fallback`), which otherwise only points up.
+ */
 export function placeErrors(err, fields, fallback) {
-  let placed = false;
-  for (const e of err.errors || []) {
-    const parts = String(e.loc || "").split(".");
-    const name = parts[1] === "band_per_m" ? "band_low" : parts[1];
-    const f = fields[name];
-    if (f) {
-      showError(f.error, { message: e.msg }, f.input);
-      placed = true;
+  const byField = new Map(); // field name -> its messages
+  const rest = [];
+  const list = (err.errors || []).filter((e) => e.message || e.msg);
+  for (const e of list) {
+    let name = errorField(e);
+    if (name === "band_per_m") name = "band_low";
+    if (!name || !fields[name]) {
+      // A setting named in the message ("profile_length_km must be …") goes next to that field.
+      name = Object.keys(fields)
+        .sort((a, b) => b.length - a.length)
+        .find((n) => new RegExp(`\\b${n}\\b`).test(e.message || e.msg));
     }
+    if (name && fields[name]) byField.set(name, [...(byField.get(name) || []), e]);
+    else rest.push(e);
   }
-  if (!placed) {
-    // A setting named in the detail ("profile_length_km must be …") goes next to that field.
+  if (list.length === 0) {
     const named = Object.keys(fields)
       .sort((a, b) => b.length - a.length)
       .find((n) => new RegExp(`\\b${n}\\b`).test(err.message));
-    if (named) showError(fields[named].error, err, fields[named].input);
+    if (named) byField.set(named, [{ field: named, message: err.message }]);
+    else rest.push({ message: err.message });
   }
-  showError(fallback, err);
+  for (const [name, errors] of byField) {
+    // Beside its field the label is already there: the message alone.
+    const text = errors.map((e) => plainWords(e.message || e.msg)).join("; ");
+    showError(fields[name].error, { message: text }, fields[name].input);
+  }
+  if (rest.length) showError(fallback, { message: "", errors: rest });
+  else {
+    const n = byField.size;
+    showError(fallback, { message: n === 1 ? "Check the field marked above." : `Check the ${n} fields marked above.` });
+  }
+  const first = byField.keys().next();
+  if (!first.done) fields[first.value].input.focus?.();
 }
 
 // -- detail -------------------------------------------------------------------------------------
@@ -461,6 +506,7 @@ export async function renderDetail(main, ctx, id) {
   };
   cancel?.addEventListener("click", async () => {
     showError(actionError, null);
+    if (!confirm(`Cancel campaign #${id}? It stops, and its results will not be computed.`)) return;
     cancel.disabled = true;
     try {
       await post(`/campaigns/${id}/cancel`);

@@ -105,6 +105,7 @@ export async function renderDetail(main, ctx, id) {
   };
   cancel?.addEventListener("click", async () => {
     showError(actionError, null);
+    if (!confirm(`Cancel estimation #${id}? It stops, and no parameters will be estimated.`)) return;
     cancel.disabled = true;
     try {
       show(await post(`/estimations/${id}/cancel`));

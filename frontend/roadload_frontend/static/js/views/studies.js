@@ -365,6 +365,7 @@ export async function renderDetail(main, ctx, id) {
   };
   cancel?.addEventListener("click", async () => {
     showError(actionError, null);
+    if (!confirm(`Cancel study #${id}? It stops, and its results will not be computed.`)) return;
     cancel.disabled = true;
     try {
       await post(`/studies/${id}/cancel`);
