@@ -5,7 +5,7 @@
 import { API, del, get, getAll, post } from "../api.js";
 import { plotBlock } from "../plots.js";
 import { announce, download, duration, field, h, nextId, num, put, sci, showError, table, when } from "../ui.js";
-import { campaignFields, campaignLabel, collect, placeErrors, statusText, vehicleSummary } from "./campaigns.js";
+import { campaignFields, campaignLabel, collect, placeErrors, sizesGiven, statusText, vehicleSummary } from "./campaigns.js";
 
 const ACTIVE = new Set(["queued", "running"]);
 const POLL_MS = 1000; // studies have no event stream: their status is read again each second
@@ -321,8 +321,9 @@ export async function renderForm(main, ctx) {
     e.preventDefault();
     for (const f of Object.values(errors)) showError(f.error, null, f.input);
     showError(submitError, null);
+    const sized = sizesGiven(form, errors);
     const chosen = factors.collectFactors();
-    if (chosen === null) return showError(submitError, { message: "Check the factors above." });
+    if (!sized || chosen === null) return showError(submitError, { message: "Check the fields marked above." });
     const body = { ...collect(form), factors: chosen };
     if (refSel.value) body.reference_campaign_id = Number(refSel.value);
     const button = form.querySelector('button[type="submit"]');
@@ -332,7 +333,8 @@ export async function renderForm(main, ctx) {
       announce(`Study ${created.id} started`);
       ctx.go(`#/studies/${created.id}`);
     } catch (err) {
-      if (factors.placeFactorError(err)) showError(submitError, err);
+      // Beside its factor only; the button's line points up to it.
+      if (factors.placeFactorError(err)) showError(submitError, { message: "Check the factors marked above." });
       else placeErrors(err, errors, submitError);
     } finally {
       button.disabled = false;
