@@ -3,7 +3,7 @@
 // channels to the filter's roles, and start road estimations from it.
 import { del, get, getAll, patch, post, upload } from "../api.js";
 import { plotBlock } from "../plots.js";
-import { announce, duration, field, h, nextId, num, put, sci, showError, table, when } from "../ui.js";
+import { announce, duration, errorText, field, h, nextId, num, put, sci, showError, table, when } from "../ui.js";
 
 const ROAD_TYPES = ["city", "country", "highway", "mountain", "off_road"];
 const PAYLOADS = ["0%", "50%", "100%"];
@@ -204,7 +204,8 @@ function uploadForm(ctx, regions) {
       const named = Object.keys(reading).find((k) => err.message.includes(k) || (err.errors || []).some((x) => String(x.loc).endsWith(k)));
       if (named) showError(reading[named].error, err, reading[named].input);
       else showError(file.error, err, file.input);
-      showError(error, { message: `Upload refused: ${err.message}` });
+      // Shown once, beside its field; this line points up to it.
+      showError(error, { message: "Upload refused: see the field marked above." });
       bar.hidden = true;
     } finally {
       button.disabled = false;
@@ -463,8 +464,8 @@ function mappingForm(ctx, m) {
         const i = inputs[target.role];
         showError(i.error, err, target.part === "unit" ? i.unit : i.channel);
         (target.part === "unit" ? i.unit : i.channel).focus();
-      }
-      showError(formError, { message: `Not saved: ${err.message}` });
+        showError(formError, { message: "Not saved: see the field marked above." });
+      } else showError(formError, { message: `Not saved: ${errorText(err)}` });
     } finally {
       save.disabled = false;
     }
