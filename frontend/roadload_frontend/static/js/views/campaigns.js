@@ -473,7 +473,7 @@ export function placeErrors(err, fields, fallback) {
     const text = errors.map((e) => plainWords(e.message || e.msg)).join("; ");
     showError(fields[name].error, { message: text }, fields[name].input);
   }
-  if (rest.length) showError(fallback, { message: "", errors: rest });
+  if (rest.length) showError(fallback, { message: rest.map((e) => e.message || e.msg).join("; "), errors: rest });
   else {
     const n = byField.size;
     showError(fallback, { message: n === 1 ? "Check the field marked above." : `Check the ${n} fields marked above.` });
