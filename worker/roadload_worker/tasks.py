@@ -8,6 +8,7 @@ The logic (attempts, idempotence, storage, progress) lives in the kinds' flows
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 from celery import current_task
@@ -36,104 +37,75 @@ def _delivery_id() -> str | None:
     return str(value) if value is not None else None
 
 
-def _campaign_chunk(campaign_id: int, chunk_index: int) -> None:
-    """Simulate and store one chunk of a campaign."""
+def _bounded(
+    run: Callable[..., None],
+    fail: Callable[[Any, int, str], None],
+    job_id: int,
+    *unit: int,
+    what: str,
+    hint: str = "",
+) -> None:
+    """Run one unit of a job; past the soft time limit, fail the job instead of retrying it.
+
+    A unit too large for the limit would time out on every attempt, so the job fails at once
+    with a message saying which unit and what to change (``hint``).
+    """
     try:
-        campaigns.run_chunk(
+        run(
             sessions(),
             get_settings(),
-            campaign_id,
-            chunk_index,
+            job_id,
+            *unit,
             stale_after_s=worker_settings.reaper_stale_s,
             delivery_id=_delivery_id(),
         )
     except SoftTimeLimitExceeded:
-        # A chunk too large for the limit would time out on every attempt: fail it now.
-        campaigns.fail_campaign(
-            sessions(),
-            campaign_id,
-            f"chunk {chunk_index} exceeded the time limit of "
-            f"{worker_settings.task_soft_time_limit_s:g} s; use a smaller chunk size",
-        )
+        limit = worker_settings.task_soft_time_limit_s
+        fail(sessions(), job_id, f"{what} exceeded the time limit of {limit:g} s{hint}")
+
+
+def _campaign_chunk(campaign_id: int, chunk_index: int) -> None:
+    """Simulate and store one chunk of a campaign."""
+    _bounded(
+        campaigns.run_chunk,
+        campaigns.fail_campaign,
+        campaign_id,
+        chunk_index,
+        what=f"chunk {chunk_index}",
+        hint="; use a smaller chunk size",
+    )
 
 
 def _campaign_aggregate(campaign_id: int) -> None:
     """Merge a campaign's chunks into its result."""
-    try:
-        campaigns.aggregate(
-            sessions(),
-            get_settings(),
-            campaign_id,
-            stale_after_s=worker_settings.reaper_stale_s,
-            delivery_id=_delivery_id(),
-        )
-    except SoftTimeLimitExceeded:
-        campaigns.fail_campaign(
-            sessions(),
-            campaign_id,
-            f"the aggregation exceeded the time limit of "
-            f"{worker_settings.task_soft_time_limit_s:g} s",
-        )
+    _bounded(campaigns.aggregate, campaigns.fail_campaign, campaign_id, what="the aggregation")
 
 
 def _estimation_run(estimation_id: int) -> None:
     """Estimate one measurement's road and store it."""
-    try:
-        estimations.run_estimation(
-            sessions(),
-            get_settings(),
-            estimation_id,
-            stale_after_s=worker_settings.reaper_stale_s,
-            delivery_id=_delivery_id(),
-        )
-    except SoftTimeLimitExceeded:
-        # A recording too long for the limit would time out on every attempt: fail it now.
-        estimations.fail_estimation(
-            sessions(),
-            estimation_id,
-            f"the estimation exceeded the time limit of "
-            f"{worker_settings.task_soft_time_limit_s:g} s",
-        )
+    _bounded(
+        estimations.run_estimation,
+        estimations.fail_estimation,
+        estimation_id,
+        what="the estimation",
+    )
 
 
 def _study_chunk(study_id: int, unit_index: int) -> None:
     """Simulate and store one chunk of one variant of a study."""
-    try:
-        studies.run_chunk(
-            sessions(),
-            get_settings(),
-            study_id,
-            unit_index,
-            stale_after_s=worker_settings.reaper_stale_s,
-            delivery_id=_delivery_id(),
-        )
-    except SoftTimeLimitExceeded:
-        # A chunk too large for the limit would time out on every attempt: fail it now.
-        studies.fail_study(
-            sessions(),
-            study_id,
-            f"chunk unit {unit_index} exceeded the time limit of "
-            f"{worker_settings.task_soft_time_limit_s:g} s; use a smaller chunk size",
-        )
+    _bounded(
+        studies.run_chunk,
+        studies.fail_study,
+        study_id,
+        unit_index,
+        what=f"chunk unit {unit_index}",
+        hint="; use a smaller chunk size",
+    )
 
 
 def _study_aggregate(study_id: int) -> None:
     """Build every variant's result and the study's study.json."""
-    try:
-        studies.aggregate(
-            sessions(),
-            get_settings(),
-            study_id,
-            stale_after_s=worker_settings.reaper_stale_s,
-            delivery_id=_delivery_id(),
-        )
-    except SoftTimeLimitExceeded:
-        studies.fail_study(
-            sessions(),
-            study_id,
-            f"the aggregation exceeded the time limit of "
-            f"{worker_settings.task_soft_time_limit_s:g} s",
-        )
+    _bounded(studies.aggregate, studies.fail_study, study_id, what="the aggregation")
 
 
 def _jobs_reap() -> dict[str, Any]:
