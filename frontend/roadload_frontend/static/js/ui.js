@@ -61,6 +61,9 @@ export function plainWords(text) {
   out = out.replace(/\b(?:body|query|path|metadata)\.([A-Za-z_][\w]*)(?:\.[\w%]+)*/g, (_, name) => fieldLabel(name));
   out = out.replace(/\s*\b(?:with |by |using )?(?:GET|POST|PATCH|PUT|DELETE) \/[\w/{}.%-]*/g, "");
   out = out.replace(/(^|[\s(])--([a-z][\w-]*)/g, (_, pre, flag) => `${pre}the ${flag.replaceAll("-", " ")} choice`);
+  // The service's limits are named by their environment variables for the admin; the form's
+  // user only needs the limit itself ("… on this service").
+  out = out.replace(/\s*\(ROADLOAD_[A-Z_]+\)/g, "");
   // Longest names first: "speed_min_kmh" before "speed".
   const names = [...LABELS.keys()].filter((n) => n.includes("_")).sort((a, b) => b.length - a.length);
   for (const n of names) out = out.replace(new RegExp(`\\b${n}\\b`, "g"), LABELS.get(n));
