@@ -127,7 +127,10 @@ def test_upload_map_estimate_and_accept(session: Session, server: Server, setup:
     detail = refused.json()["detail"]
     assert "sprung_acceleration" in detail
     error_id = unit.get_attribute("aria-describedby")
-    page.locator(f"#{error_id}").get_by_text(detail).wait_for()
+    # The API names the role by its code; the form by its label (issue 15, the form's words).
+    shown = detail.replace("sprung_acceleration", "Sprung acceleration")
+    page.locator(f"#{error_id}").get_by_text(shown).wait_for()
+    assert "sprung_acceleration" not in page.locator(f"#{error_id}").inner_text()
     assert unit.get_attribute("aria-invalid") == "true"
     # The keyboard user is taken to the field to fix.
     assert page.evaluate("document.activeElement.getAttribute('aria-label')") == (

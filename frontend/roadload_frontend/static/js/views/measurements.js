@@ -3,7 +3,7 @@
 // channels to the filter's roles, and start road estimations from it.
 import { del, get, getAll, patch, post, upload } from "../api.js";
 import { plotBlock } from "../plots.js";
-import { announce, duration, errorText, field, h, nextId, num, put, sci, showError, table, when } from "../ui.js";
+import { announce, duration, errorText, field, h, nextId, num, put, registerLabels, sci, showError, table, when } from "../ui.js";
 
 const ROAD_TYPES = ["city", "country", "highway", "mountain", "off_road"];
 const PAYLOADS = ["0%", "50%", "100%"];
@@ -17,6 +17,8 @@ export const ROLES = [
   ["sprung_acceleration", "Sprung acceleration", "acceleration"],
   ["unsprung_acceleration", "Unsprung acceleration", "acceleration"],
 ];
+// A channel-map error names its role by its code ("sprung_acceleration"): shown by its label.
+registerLabels(Object.fromEntries(ROLES.map(([role, label]) => [role, label])));
 // Channel names looked for when a recording has no map (the server's defaults).
 const DEFAULT_NAMES = {
   time: "time_s",
