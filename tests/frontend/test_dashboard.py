@@ -587,10 +587,15 @@ def test_bad_upload_shows_the_api_error_text(session: Session, server: Server) -
             "/api/v1/measurements", files={"file": ("drive-notes.txt", b"not a recording\n")}
         ).json()["detail"]
     assert "unknown extension" in expected
-    shown = page.locator("#upload-error")
-    shown.get_by_text(expected, exact=False).wait_for()
-    # Also next to the file field it is about.
-    assert page.get_by_label("Recording", exact=True).get_attribute("aria-invalid") == "true"
+    # The reason stands next to the file field it is about (once), and the line by the button
+    # points to it (issue 15: errors beside their fields).
+    recording = page.get_by_label("Recording", exact=True)
+    page.locator("#upload-error").get_by_text("see the field marked above").wait_for()
+    described = (recording.get_attribute("aria-describedby") or "").split()
+    beside = page.locator(f"#{next(i for i in described if i.endswith('-err'))}")
+    beside.get_by_text(expected, exact=False).wait_for()
+    assert expected not in page.locator("#upload-error").inner_text()
+    assert recording.get_attribute("aria-invalid") == "true"
     screenshot(page, "measurement-bad-upload")
     page.get_by_label("Recording", exact=True).set_input_files(
         {
