@@ -35,6 +35,8 @@ from roadload_service.jobs.models import Job
 from roadload_service.measurements.models import Measurement
 from roadload_service.measurements.storage import MEASUREMENT_DIR
 from roadload_service.settings import Settings
+from roadload_service.studies.models import Study
+from roadload_service.studies.storage import STUDY_DIR
 
 log = logging.getLogger(__name__)
 
@@ -99,7 +101,8 @@ def sweep_orphans(
     -------
     dict
         Counts removed: ``temporary`` files, ``measurements`` without a row, ``chunks``
-        without a row of a finished campaign, ``campaign_dirs`` without a campaign.
+        without a row of a finished campaign, ``campaign_dirs`` without a campaign,
+        ``study_dirs`` without a study.
     """
     try:
         purged = purge_expired_rows(session_factory)
@@ -108,7 +111,13 @@ def sweep_orphans(
     except Exception:  # a failed purge must not keep the files from being swept
         log.exception("sweeper: purging expired rows failed")
     cutoff = time.time() - min_age_s
-    report = {"temporary": 0, "measurements": 0, "chunks": 0, "campaign_dirs": 0}
+    report = {
+        "temporary": 0,
+        "measurements": 0,
+        "chunks": 0,
+        "campaign_dirs": 0,
+        "study_dirs": 0,
+    }
     root = settings.data_dir
     with session_factory() as session:
         stored = set(session.scalars(select(Measurement.stored_path)))
@@ -119,6 +128,7 @@ def sweep_orphans(
             )
         }
         chunk_files = set(session.scalars(select(CampaignChunk.result_path)))
+        studies = set(session.scalars(select(Study.id)))
 
     measurements = root / MEASUREMENT_DIR
     if measurements.is_dir():
@@ -153,6 +163,22 @@ def sweep_orphans(
                     and relative not in chunk_files
                 ):
                     report["chunks"] += _remove(path)
+    # A study's chunks have no rows (its units' finished_at says what is stored), so only
+    # the directories of deleted studies and cut-short atomic writes are orphans here.
+    study_root = root / STUDY_DIR
+    if study_root.is_dir():
+        for directory in study_root.iterdir():
+            if not directory.is_dir():
+                continue
+            sid = int(directory.name) if directory.name.isdigit() else None
+            if sid is None or sid not in studies:
+                if _older(directory, cutoff):
+                    report["study_dirs"] += _remove(directory)
+                continue
+            for path in directory.rglob("*"):
+                if path.is_file() and path.name.endswith(TEMPORARY_SUFFIXES):
+                    if _older(path, cutoff):
+                        report["temporary"] += _remove(path)
     if any(report.values()):
         log.info("sweeper: removed %s", report)
     return report

@@ -8,13 +8,15 @@ from pathlib import Path
 
 from sqlalchemy.orm import Session
 
+from roadload import DEFAULT_VEHICLE
 from roadload_service.campaigns.models import CampaignChunk
 from roadload_service.db import create_db_engine, session_factory
 from roadload_service.jobs.models import Job, JobKind
 from roadload_service.measurements.models import Measurement
 from roadload_service.settings import Settings
+from roadload_service.studies.models import Study
 from roadload_service.sweeper import sweep_orphans
-from tests.service.factories import make_campaign
+from tests.service.factories import make_campaign, make_user, make_version
 
 HOUR = 3600.0
 
@@ -87,10 +89,60 @@ def test_sweep_removes_old_unreferenced_files_only(migrated_settings: Settings) 
 
     report = sweep_orphans(factory, settings, min_age_s=HOUR)
 
-    assert report == {"temporary": 3, "measurements": 1, "chunks": 1, "campaign_dirs": 1}
+    assert report == {
+        "temporary": 3,
+        "measurements": 1,
+        "chunks": 1,
+        "campaign_dirs": 1,
+        "study_dirs": 0,
+    }
     assert all(p.exists() for p in kept), [p for p in kept if not p.exists()]
     assert not any(p.exists() for p in removed), [p for p in removed if p.exists()]
     assert not ghost.exists()
     # Nothing left to do: a second run removes nothing.
+    assert sum(sweep_orphans(factory, settings, min_age_s=HOUR).values()) == 0
+    engine.dispose()
+
+
+def test_sweep_removes_deleted_studies_directories_and_cut_short_writes(
+    migrated_settings: Settings,
+) -> None:
+    settings = migrated_settings
+    data = settings.data_dir
+    engine = create_db_engine(settings)
+    factory = session_factory(engine)
+    with factory() as session:
+        owner = make_user(session)
+        version = make_version(session, data)
+        study = Study(
+            owner_id=owner.id,
+            dataset_version_id=version.id,
+            vehicle_snapshot=DEFAULT_VEHICLE.to_dict(),
+            settings={"simulations_per_situation": 2},
+            seed=7,
+            factors=[],
+            plan={},
+            chunk_size=1,
+        )
+        session.add(study)
+        session.commit()
+        sid = study.id
+    kept = [
+        _file(data / f"studies/{sid}/variants/0/chunks/00000.npz"),  # its study exists
+        _file(data / f"studies/{sid}/study.json"),
+        _file(data / f"studies/{sid}/variants/1/result.json.tmp", age_s=60),  # being written
+    ]
+    cut_short = _file(data / f"studies/{sid}/variants/0/result.json.tmp")
+    young_ghost = _file(data / "studies/987654320/study.json", age_s=60).parent
+    ghost = _file(data / "studies/987654321/variants/0/chunks/00000.npz").parents[3]
+    then = time.time() - 2 * HOUR
+    os.utime(ghost, (then, then))
+
+    report = sweep_orphans(factory, settings, min_age_s=HOUR)
+
+    assert report["study_dirs"] == 1 and report["temporary"] == 1, report
+    assert all(p.exists() for p in kept), [p for p in kept if not p.exists()]
+    assert not cut_short.exists() and not ghost.exists()
+    assert young_ghost.exists()  # a study whose row may be committing right now
     assert sum(sweep_orphans(factory, settings, min_age_s=HOUR).values()) == 0
     engine.dispose()
