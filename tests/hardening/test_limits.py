@@ -525,6 +525,17 @@ def test_one_long_profile_is_422_though_the_campaign_is_small(
     # At the limit (200 km at 0.05 m) the request goes on, to the service's 422 for the region.
     at_limit = {**body, "profile_length_km": 200.0}
     assert_problem(client.post(CAMPAIGNS, json=at_limit, headers=engineer.headers), 422, "region")
+    # k roads per situation are generated one by one, L / k each: 400 km over 2 roads is two
+    # roads at the limit (the service's 422 for the region), over 1 road it is refused.
+    split = {**body, "profile_length_km": 400.0, "roads_per_situation": 2}
+    assert_problem(client.post(CAMPAIGNS, json=split, headers=engineer.headers), 422, "region")
+    whole = {**split, "roads_per_situation": 1}
+    problem = refused(client.post(CAMPAIGNS, json=whole, headers=engineer.headers), 422)
+    assert problem["samples"] == 8_000_000
+    split3 = {**split, "profile_length_km": 660.0, "roads_per_situation": 3}
+    problem = refused(client.post(CAMPAIGNS, json=split3, headers=engineer.headers), 422)
+    assert problem["samples"] == 4_400_000
+    assert "660 km / 3 roads / 0.05 m = 4.4e+06 samples per profile" in problem["detail"]
 
 
 def test_a_variant_is_held_to_the_profile_limit_in_force(

@@ -123,11 +123,15 @@ def _resolved_or_none(settings_overrides: Mapping[str, Any]) -> CampaignSettings
 
 
 def profile_samples(settings_overrides: Mapping[str, Any]) -> int | None:
-    """Return the samples of one simulated road profile, L / Δx (None: invalid settings)."""
+    """Return the samples of one simulated road, L / (k · Δx) (None: invalid settings).
+
+    With ``roads_per_situation`` k > 1 a situation's L km are k roads of L / k each, generated
+    one at a time, so one road is what bounds the memory.
+    """
     resolved = _resolved_or_none(settings_overrides)
     if resolved is None:
         return None
-    length_m = resolved.profile_length_km * 1000.0
+    length_m = resolved.profile_length_km * 1000.0 / resolved.roads_per_situation
     step_m = resolved.spatial_step_m
     if not (step_m > 0 and math.isfinite(length_m) and length_m > 0):
         return None
@@ -151,9 +155,11 @@ def check_profile_size(settings: Settings, settings_overrides: Mapping[str, Any]
     if samples is None or samples <= limit:
         return
     resolved = CampaignSettings.from_dict(dict(settings_overrides))
+    k = resolved.roads_per_situation
+    length = f"{resolved.profile_length_km:g} km" + (f" / {k} roads" if k > 1 else "")
     raise ProblemError(
         422,
-        f"road profile too long: {resolved.profile_length_km:g} km / "
+        f"road profile too long: {length} / "
         f"{resolved.spatial_step_m:g} m = {samples:.3g} samples per profile, above the limit of "
         f"{limit:.3g} on this service (ROADLOAD_MAX_PROFILE_SAMPLES)",
         title="Road profile too long",
