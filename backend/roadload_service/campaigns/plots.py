@@ -15,7 +15,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.special import ndtri
 
-from roadload import SITUATIONS, TABLE_QUANTILES
+from roadload import OUTPUT_UNITS, SITUATIONS, TABLE_QUANTILES
 
 Figure = dict[str, Any]
 
@@ -162,19 +162,16 @@ def _probability_axis(title: str) -> dict[str, Any]:
     }
 
 
-DAMAGE_UNITS: dict[str, str] = {
-    "sprung_acceleration": "(m/s²)",
-    "unsprung_acceleration": "(m/s²)",
-    "suspension_travel": "m",
-    "tyre_force": "N",
-    "suspension_force": "N",
-}
-"""The unit of each criterion's signal: its pseudo-damage Σ n·Δ^β is in this unit to the β."""
-
-
 def damage_unit(criterion: str, beta: float) -> str:
-    """Return the unit of a criterion's pseudo-damage, e.g. ``"(m/s²)^6"``."""
-    return f"{DAMAGE_UNITS.get(criterion, '(signal unit)')}^{beta:g}"
+    """Return the unit of a criterion's pseudo-damage Σ n·Δ^β, e.g. ``"(m/s²)^6"``.
+
+    The signal's unit is the core's (`roadload.OUTPUT_UNITS`), bracketed when it is a
+    quotient so that the exponent applies to the whole of it.
+    """
+    unit = OUTPUT_UNITS.get(criterion, "signal unit")
+    if "/" in unit or " " in unit:
+        unit = f"({unit})"
+    return f"{unit}^{beta:g}"
 
 
 def _damage_label(doc: Mapping[str, Any], criterion: str) -> str:

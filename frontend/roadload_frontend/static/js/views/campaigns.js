@@ -50,7 +50,7 @@ const VEHICLE_SETTINGS = [
 ];
 
 // The unit of each criterion's signal; its pseudo-damage Σ n·Δ^β is in this unit to the β
-// (roadload_service.campaigns.plots.DAMAGE_UNITS).
+// (roadload.OUTPUT_UNITS, as roadload_service.campaigns.plots.damage_unit brackets them).
 const SIGNAL_UNITS = {
   sprung_acceleration: "(m/s²)",
   unsprung_acceleration: "(m/s²)",
