@@ -18,8 +18,11 @@ from __future__ import annotations
 import json
 import time
 import uuid
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from typing import Any
 
+import httpx
 import pytest
 
 from roadload import reference_document
@@ -208,7 +211,9 @@ def test_upload_map_estimate_and_accept(session: Session, server: Server, setup:
     _assert_labelled(page)
     screenshot(page, "estimation-detail")
 
-    # Accept it as evidence of its region's city roads; the button goes, the API agrees.
+    # Accept it as evidence of its region's city roads; the button goes, the API agrees. A θ
+    # was found: no confirmation is announced (nor asked: an unhandled dialog is dismissed).
+    assert page.locator("#accept-weak").count() == 0
     page.get_by_role("button", name="Accept as evidence").click()
     page.get_by_text("Accepted.", exact=True).wait_for()
     assert page.get_by_role("button", name="Accept as evidence").count() == 0
@@ -253,6 +258,19 @@ def test_a_viewer_sees_no_write_controls(session: Session, setup: Any) -> None:
     session.check()
 
 
+def _answer(asked: list[str], *, yes: bool) -> Callable[[Any], None]:
+    """A dialog handler: note the dialog's words in ``asked``, then OK (yes) or Cancel."""
+
+    def answer(dialog: Any) -> None:
+        asked.append(dialog.message)
+        if yes:
+            dialog.accept()
+        else:
+            dialog.dismiss()
+
+    return answer
+
+
 def test_admin_makes_a_version_from_accepted_estimations(
     session: Session, server: Server, setup: Any
 ) -> None:
@@ -279,14 +297,25 @@ def test_admin_makes_a_version_from_accepted_estimations(
         asked.append(dialog.message)
         dialog.accept()
 
-    page.once("dialog", confirm)
+    # Declined first: nothing is built, the form says so.
+    page.once("dialog", _answer(asked, yes=False))
     session.expect_error(409, f"/api/v1/regions/{region['id']}/versions/from-estimations")
+    button.click()
+    declined_text = page.locator("#from-estimations-error")
+    declined_text.get_by_text("Not confirmed: nothing was stored.").wait_for()
+    with server.admin_client() as http:
+        listing = http.get(f"/api/v1/regions/{region['id']}/versions").json()
+    items = listing["items"] if isinstance(listing, dict) else listing
+    assert [v["number"] for v in items] == [1], items
+    assert asked and "kept from version 1 for city: 1 drive, fewer than 5" in asked[0], asked
+    declined = asked.pop()
+    page.once("dialog", confirm)
     button.click()
     history = page.locator("#history")
     history.get_by_role("cell", name="first measured city road").wait_for()
     assert history.get_by_role("rowheader", name="v2").is_visible()
     page.locator("#from-estimations-status").get_by_text("Created v2").wait_for()
-    assert asked and "kept from version 1 for city: 1 drive, fewer than 5" in asked[0], asked
+    assert asked == [declined], asked  # the same words the second time
     # One drive is too few for a standard deviation: the page says which values were kept.
     note = page.locator("#from-estimations-evidence")
     note.get_by_text("city: S0_std, theta_std, speed_std kept from v1 (1 drive;").wait_for()
@@ -402,4 +431,99 @@ def test_calibrate_toggle_and_the_calibration_summary(
     admin.goto(f"/#/estimations/{failed['id']}")
     admin.get_by_text(f"The estimation failed: {failed['error']}").wait_for()
     assert admin.locator("#calibration").count() == 0
+    session.check()
+
+
+@contextmanager
+def _signed_in(server: Server, username: str, password: str) -> Iterator[httpx.Client]:
+    """An httpx client with ``username``'s bearer token (what that user may do, not an admin)."""
+    with server.client() as http:
+        got = http.post("/api/v1/auth/token", data={"username": username, "password": password})
+        assert got.status_code == 200, got.text
+        http.headers["Authorization"] = f"Bearer {got.json()['access_token']}"
+        yield http
+
+
+# A stationary road: θ = 10⁶ generated, so the 200 m sections vary no more than sampling noise.
+# With this seed the estimator's bias-corrected θ is infinite, stored as null ("no θ
+# modulation"); the uncorrected ML estimate is about 120, far from the switch. Checked below
+# against the API rather than assumed, so a change of the estimator fails here loudly.
+NO_MODULATION_SEED = 5
+
+
+def test_accepting_without_theta_modulation_asks_first(
+    session: Session, server: Server, setup: Any
+) -> None:
+    # Issue 15 §6: accepting weak evidence shows what would be stored and waits for a yes; a no
+    # stores nothing. A region of its own, so the version tests' region sees none of this
+    # (``setup`` for the engineer).
+    with server.admin_client() as http:
+        dataset = reference_document()["regions"]["A"]
+        dataset.pop("virtual_customers", None)
+        name = f"Flat{uuid.uuid4().hex[:5]}"
+        made = http.post(
+            "/api/v1/regions", json={"name": name, "dataset": dataset, "reason": "no θ modulation"}
+        )
+        assert made.status_code == 201, made.text
+        region = made.json()
+    flat = recording(NO_MODULATION_SEED, theta=1e6, speed_kmh=54.0, length_m=1000.0)
+    meta = {"channel_map": CHANNEL_MAP, "region": name, "road_type": "highway"}
+    with _signed_in(server, *ENGINEER) as http:
+        m = http.post(
+            "/api/v1/measurements",
+            files={"file": ("flat-road.csv", flat.content, "application/octet-stream")},
+            data={"metadata": json.dumps(meta)},
+        )
+        assert m.status_code == 201, m.text
+        started = http.post("/api/v1/estimations", json={"measurement_id": m.json()["id"]})
+        assert started.status_code == 202, started.text
+    estimation_id = int(started.json()["id"])
+    est = _wait_final(server, estimation_id)
+    assert est["status"] == "succeeded", est
+    assert est["theta"] is None, f"seed {NO_MODULATION_SEED} now gives θ = {est['theta']}"
+
+    page = session.page()
+    sign_in(page, *ENGINEER)
+    page.goto(f"/#/estimations/{estimation_id}")
+    _captioned(page, "Road statistics").locator("tbody tr").first.wait_for()
+    stats = _cells(_captioned(page, "Road statistics"))
+    assert stats["θ (–)"] == "no modulation found"
+    accept = page.get_by_role("button", name="Accept as evidence")
+    page.locator("#accept-weak").get_by_text(
+        "No θ modulation was found: you will be asked"
+    ).wait_for()
+    asked: list[str] = []
+    accept_path = f"/api/v1/estimations/{estimation_id}/accept"
+    session.expect_error(409, accept_path)
+
+    # "Cancel" in the dialog: nothing stored, and the page says so.
+    page.once("dialog", _answer(asked, yes=False))
+    accept.click()
+    page.get_by_text("Not confirmed: nothing was stored.").wait_for()
+    assert accept.is_enabled()
+    page.locator("#accept-state").get_by_text("Not accepted as evidence yet.").wait_for()
+    with server.admin_client() as http:
+        after = http.get(f"/api/v1/estimations/{estimation_id}").json()
+        # What the dialog said is the server's own account of what would be stored.
+        refused = http.post(accept_path)
+    assert after["accepted"] is False and after["region_id"] is None, after
+    assert refused.status_code == 409, refused.text
+    would_store = refused.json()["would_store"]
+    assert len(asked) == 1 and asked[0].startswith(would_store), asked
+    assert f"estimation {estimation_id} found no θ modulation (no θ)" in asked[0]
+    assert f"a highway drive of region {name!r} whose S0 and speed count" in asked[0]
+    assert "whose θ does not" in asked[0] and asked[0].endswith("Store it anyway?")
+    screenshot(page, "estimation-accept-declined")
+
+    # "OK": stored once, as said.
+    page.once("dialog", _answer(asked, yes=True))
+    accept.click()
+    page.get_by_text("Accepted.", exact=True).wait_for()
+    assert asked[1] == asked[0], asked
+    page.locator("#accept-state").get_by_text(f"region {name}, road type highway").wait_for()
+    with server.admin_client() as http:
+        done = http.get(f"/api/v1/estimations/{estimation_id}").json()
+    assert done["accepted"] is True, done
+    assert done["region_id"] == region["id"] and done["road_type"] == "highway", done
+    assert done["theta"] is None  # stored without a θ, as the dialog said
     session.check()

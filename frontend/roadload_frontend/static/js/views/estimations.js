@@ -230,7 +230,9 @@ function evidenceBlock(e, mine, isAdmin, regionName) {
   });
   // One upload is one drive: the server un-accepts an earlier estimation of the same upload.
   const rule = accept ? h("p", { class: "hint" }, "One upload is one drive: accepting this estimation replaces any estimation of the same measurement accepted before.") : null;
-  return h("section", { "aria-label": "Evidence" }, state, onward, rule, h("div", { class: "actions" }, accept), status, error);
+  // Weak evidence is stored only once confirmed: the server says what would be stored.
+  const weak = accept && e.theta === null ? h("p", { class: "hint", id: "accept-weak" }, "No θ modulation was found: you will be asked to confirm, with what would be stored, before it is accepted.") : null;
+  return h("section", { "aria-label": "Evidence" }, state, onward, rule, weak, h("div", { class: "actions" }, accept), status, error);
 }
 
 /**

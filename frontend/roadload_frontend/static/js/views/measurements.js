@@ -38,8 +38,13 @@ const UNITS = {
 
 // -- CSV dialect: the server's guess (roadload.guess_csv_dialect), previewed in the form --------
 
-const DELIMITERS = [",", ";", "\t", "|"];
-const DELIMITER_NAMES = { ",": "comma", ";": "semicolon", "\t": "tab", "|": "bar" };
+// What the guess tries, in its order of preference (the server's `_DELIMITERS`).
+const GUESSED_DELIMITERS = [",", ";", "\t", "|"];
+// What the form offers: those and the space, which is never guessed because it also sits
+// inside column names ("acc_body [m/s^2]"); a space-separated file is read once it is chosen.
+const DELIMITERS = [",", ";", "\t", " ", "|"];
+const DELIMITER_NAMES = { ",": "comma", ";": "semicolon", "\t": "tab", " ": "space", "|": "bar" };
+const DECIMAL_NAMES = { ".": "point", ",": "comma" };
 
 function isNumber(cell, decimal) {
   let t = cell.trim().replace(/^"|"$/g, "");
@@ -62,7 +67,7 @@ export function guessDialect(head, complete) {
   lines = lines.slice(0, 64);
   let best = null;
   let choice = null;
-  DELIMITERS.forEach((delimiter, rank) => {
+  GUESSED_DELIMITERS.forEach((delimiter, rank) => {
     if (!lines.length) return;
     const width = lines[0].split(delimiter).length;
     if (width < 2 || lines.slice(1).some((l) => l.split(delimiter).length !== width)) return;
@@ -79,6 +84,29 @@ export function guessDialect(head, complete) {
     }
   });
   return choice;
+}
+
+/** A cell as the server's reader takes it: the decimal mark made a point, then a number. */
+function readsAsNumber(cell, decimal) {
+  const t = (decimal === "." ? cell : cell.replaceAll(decimal, ".")).trim();
+  return t !== "" && Number.isFinite(Number(t));
+}
+
+/**
+ * The columns a CSV head splits into under `delimiter`, and whether its first lines read with
+ * it and `decimal` (as many fields as the header, each a number; a row of words under the
+ * header is a units row). A preview of what the server's reader will find, which has the last
+ * word on the whole file.
+ */
+export function previewColumns(head, complete, delimiter, decimal) {
+  let lines = head.split(/\r\n|\n|\r/).filter((l) => l.trim() && !l.trimStart().startsWith("#"));
+  if (lines.length > 2 && !complete) lines = lines.slice(0, -1);
+  if (!lines.length) return null;
+  const columns = lines[0].split(delimiter).map((c) => c.trim().replace(/^"|"$/g, ""));
+  let rows = lines.slice(1, 64).map((l) => l.split(delimiter));
+  if (rows.length && !rows[0].every((c) => readsAsNumber(c, decimal))) rows = rows.slice(1);
+  const fits = columns.length >= 2 && rows.length > 0 && rows.every((r) => r.length === columns.length && r.every((c) => readsAsNumber(c, decimal)));
+  return { columns, fits };
 }
 
 function dialectText(csv) {
@@ -132,33 +160,68 @@ function uploadForm(ctx, regions) {
   const road = field("Road type", h("select", { name: "road_type" }, h("option", { value: "" }, "not given"), ROAD_TYPES.map((t) => h("option", { value: t }, t))));
   const notes = field("Notes", h("input", { name: "notes", maxlength: 10000 }));
   // How to read a CSV file; MDF4 files carry their own time base and units.
+  const choice = (names, d) => `${names[d]}${d === "\t" || d === " " ? "" : ` (${d})`}`;
   const reading = {
     delimiter: field(
       "CSV delimiter",
-      h("select", { name: "delimiter" }, h("option", { value: "" }, "guess from the file"), DELIMITERS.map((d) => h("option", { value: d }, d === "\t" ? "tab" : `${DELIMITER_NAMES[d]} (${d})`))),
-      "guessed from the file unless chosen",
+      h("select", { name: "delimiter" }, h("option", { value: "" }, "guess from the file"), DELIMITERS.map((d) => h("option", { value: d }, choice(DELIMITER_NAMES, d)))),
     ),
-    decimal: field("Decimal mark", h("select", { name: "decimal" }, h("option", { value: "" }, "guess from the file"), h("option", { value: "." }, ". (point)"), h("option", { value: "," }, ", (comma)"))),
+    decimal: field("Decimal mark", h("select", { name: "decimal" }, h("option", { value: "" }, "guess from the file"), Object.keys(DECIMAL_NAMES).map((d) => h("option", { value: d }, choice(DECIMAL_NAMES, d))))),
     time_channel: field("Time column", h("input", { name: "time_channel" }), "default: time, time_s, t or the first in s/ms"),
     sample_rate_hz: field("Sample rate (Hz)", h("input", { name: "sample_rate_hz", type: "number", min: "0", step: "any" }), "only for a CSV file without a time column"),
   };
-  // The guess for the chosen file, shown before the upload; choosing an option overrides it.
+  // The guess for the chosen file, shown before the upload and preselected; the columns the
+  // choices give are previewed, and follow every change of them.
   const guess = h("p", { class: "hint", id: "dialect-guess", role: "status" });
+  const preview = h("p", { id: "dialect-preview", role: "status" });
+  const dialect = h("div", { class: "fields", hidden: true }, reading.delimiter.wrap, reading.decimal.wrap);
+  let head = null; // {text, complete} of the chosen CSV file
+  let guessed = null; // {delimiter, decimal} preselected from the guess
+  const chosen = () => ({
+    delimiter: reading.delimiter.input.value || (guessed ? guessed.delimiter : ","),
+    decimal: reading.decimal.input.value || (guessed ? guessed.decimal : "."),
+  });
+  const showPreview = () => {
+    preview.textContent = "";
+    preview.className = "";
+    if (!head) return;
+    const { delimiter, decimal } = chosen();
+    const p = previewColumns(head.text, head.complete, delimiter, decimal);
+    if (!p) return;
+    preview.textContent = `Columns read this way (${p.columns.length}): ${p.columns.join(", ")}.`;
+    if (!p.fits) {
+      preview.textContent += ` With a ${DELIMITER_NAMES[delimiter]} delimiter and a decimal ${DECIMAL_NAMES[decimal]}, the first lines are not rows of numbers under this header: choose the right ones, or the upload is refused.`;
+      preview.className = "error";
+    }
+  };
+  for (const k of ["delimiter", "decimal"]) reading[k].input.addEventListener("change", showPreview);
   file.input.addEventListener("change", async () => {
     guess.textContent = "";
+    head = null;
+    guessed = null;
+    for (const k of ["delimiter", "decimal"]) {
+      reading[k].input.value = "";
+      for (const o of reading[k].input.options) o.textContent = o.textContent.replace(/ – guessed$/, "");
+    }
     const f = file.input.files[0];
-    if (!f || !/\.csv$/i.test(f.name)) return;
+    dialect.hidden = !f || !/\.csv$/i.test(f.name);
+    showPreview();
+    if (dialect.hidden) return;
     const chunk = 64 * 1024;
-    const head = await f.slice(0, chunk).text();
-    const g = guessDialect(head, f.size <= chunk);
+    head = { text: await f.slice(0, chunk).text(), complete: f.size <= chunk };
+    const g = guessDialect(head.text, head.complete);
     if (!g) {
-      guess.textContent = "No delimiter fits every line: choose it under CSV reading options.";
-      return;
+      guess.textContent = "No delimiter fits every line: choose the delimiter and the decimal mark.";
+    } else {
+      guessed = g;
+      for (const k of ["delimiter", "decimal"]) {
+        const select = reading[k].input;
+        select.value = g[k];
+        select.selectedOptions[0].textContent += " – guessed";
+      }
+      guess.textContent = `Read as: ${DELIMITER_NAMES[g.delimiter]}-separated, decimal ${DECIMAL_NAMES[g.decimal]} (guessed; change it below).`;
     }
-    for (const [k, v] of Object.entries(g)) {
-      reading[k].input.options[0].textContent = `guess from the file: ${k === "delimiter" ? DELIMITER_NAMES[v] : v === "," ? "comma" : "point"}`;
-    }
-    guess.textContent = `Read as: ${DELIMITER_NAMES[g.delimiter]}-separated, decimal ${g.decimal === "," ? "comma" : "point"} (guessed; change under CSV reading options).`;
+    showPreview();
   });
   const bar = h("progress", { max: "1", value: "0", "aria-label": "Upload progress", hidden: true });
   const error = h("p", { class: "error", role: "alert", id: "upload-error" });
@@ -169,7 +232,9 @@ function uploadForm(ctx, regions) {
     h("h2", { id: "upload-title" }, "Upload a recording"),
     h("div", { class: "fields" }, file.wrap, region.wrap, road.wrap, notes.wrap),
     guess,
-    h("details", {}, h("summary", {}, "CSV reading options"), h("div", { class: "fields" }, Object.values(reading).map((f) => f.wrap))),
+    dialect,
+    preview,
+    h("details", {}, h("summary", {}, "More CSV reading options"), h("div", { class: "fields" }, reading.time_channel.wrap, reading.sample_rate_hz.wrap)),
     h("div", { class: "actions" }, button, bar),
     error,
   );
@@ -181,9 +246,14 @@ function uploadForm(ctx, regions) {
     const f = file.input.files[0];
     if (!f) return showError(file.error, { message: "Choose a file to upload." }, file.input);
     const metadata = { notes: notes.input.value };
-    // Left on "guess", the server guesses from the content (and says so with the recording).
-    if (reading.delimiter.input.value) metadata.delimiter = reading.delimiter.input.value;
-    if (reading.decimal.input.value) metadata.decimal = reading.decimal.input.value;
+    // Left as guessed, the server guesses from the content by the same rule (and says so with
+    // the recording); once either is changed, both are sent as shown, so that what the form
+    // shows is what is read.
+    const picked = { delimiter: reading.delimiter.input.value, decimal: reading.decimal.input.value };
+    const changed = Object.entries(picked).some(([k, v]) => v && (!guessed || v !== guessed[k]));
+    if (changed) {
+      for (const [k, v] of Object.entries(picked)) if (v) metadata[k] = v;
+    }
     if (reading.time_channel.input.value.trim()) metadata.time_channel = reading.time_channel.input.value.trim();
     if (reading.sample_rate_hz.input.value) metadata.sample_rate_hz = Number(reading.sample_rate_hz.input.value);
     if (region.input.value) metadata.region = region.input.value;
@@ -204,8 +274,14 @@ function uploadForm(ctx, regions) {
       // The API's reason next to what it is about: a reading option it names, else the file
       // (unknown extension, unreadable, …).
       const named = Object.keys(reading).find((k) => err.message.includes(k) || (err.errors || []).some((x) => String(x.loc).endsWith(k)));
-      if (named) showError(reading[named].error, err, reading[named].input);
-      else showError(file.error, err, file.input);
+      if (named) {
+        const r = reading[named];
+        // The time column and the sample rate sit under the collapsed options.
+        const details = r.wrap.closest("details");
+        if (details) details.open = true;
+        showError(r.error, err, r.input);
+        r.input.focus();
+      } else showError(file.error, err, file.input);
       // Shown once, beside its field; this line points up to it.
       showError(error, { message: "Upload refused: see the field marked above." });
       bar.hidden = true;
