@@ -44,7 +44,7 @@ import itertools
 import math
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any, Final
 
@@ -53,7 +53,7 @@ import numpy.typing as npt
 from scipy import special
 
 from roadload._datasets import RegionDataset
-from roadload._fused import simulate_damage
+from roadload._fused import RangeBins, default_range_bins, simulate_damage
 from roadload._quarter_car import Vehicle, discretize
 from roadload._road import RoadProfile, generate_profile, standard_normals
 from roadload._settings import VEHICLE_FACTORS, CampaignSettings
@@ -111,6 +111,14 @@ class SimulationBlock:
         Drawn θ behind every road.
     speed_kmh : numpy.ndarray, shape (n, 15)
         Drawn mean speed of every customer and situation (shared by its k roads), km/h.
+    spectra : dict of str to numpy.ndarray, shape (n, 15, 3, nbins + 2)
+        Rainflow range spectrum of L km of road per criterion and situation, summed over the
+        situation's k roads: along axis 2 the count Σn, Σn·Δ and Σn·Δ² of the cycles in each
+        of ``spectrum_bins[criterion]``'s entries (underflow first, overflow last; see
+        `roadload.RangeSpectrum`), in 1, the output unit and its square. Empty for a block
+        read from a file written before spectra were counted.
+    spectrum_bins : dict of str to RangeBins
+        The bins of each criterion's spectra (`default_range_bins`); empty with ``spectra``.
     """
 
     indices: npt.NDArray[np.int64]
@@ -118,6 +126,24 @@ class SimulationBlock:
     s0: npt.NDArray[np.float64]
     theta: npt.NDArray[np.float64]
     speed_kmh: npt.NDArray[np.float64]
+    spectra: dict[str, npt.NDArray[np.float64]] = field(default_factory=dict)
+    spectrum_bins: dict[str, RangeBins] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if set(self.spectra) != set(self.spectrum_bins):
+            raise ValueError("spectra and spectrum_bins must name the same criteria")
+        if self.spectra and set(self.spectra) != set(self.damage):
+            raise ValueError("spectra must be given for every criterion or for none")
+        n = int(self.indices.size)
+        for c, a in self.spectra.items():
+            shape = (n, N_SITUATIONS, 3, self.spectrum_bins[c].n_bins + 2)
+            if a.shape != shape:
+                raise ValueError(f"spectra of {c}: shape {a.shape}, expected {shape}")
+
+    @property
+    def has_spectra(self) -> bool:
+        """Whether the block carries range spectra (blocks of older chunk files do not)."""
+        return bool(self.spectra)
 
     @property
     def size(self) -> int:
@@ -153,10 +179,13 @@ class SimulationBlock:
     def concatenate(blocks: Iterable[SimulationBlock]) -> SimulationBlock:
         """Merge blocks into one, ordered by customer index.
 
+        The spectra are carried when every block has them, on the same bins; when one block
+        has none (a chunk written before spectra were counted), the merged block has none.
+
         Raises
         ------
         ValueError
-            When blocks overlap or carry different criteria.
+            When blocks overlap, carry different criteria, or spectra on different bins.
         """
         parts = sorted(blocks, key=lambda b: int(b.indices[0]) if b.size else -1)
         parts = [b for b in parts if b.size]
@@ -173,12 +202,21 @@ class SimulationBlock:
         def cat(arrays: Sequence[npt.NDArray[np.float64]]) -> npt.NDArray[np.float64]:
             return np.concatenate(arrays)[order]
 
+        spectra: dict[str, npt.NDArray[np.float64]] = {}
+        bins: dict[str, RangeBins] = {}
+        if all(b.has_spectra for b in parts):
+            bins = dict(parts[0].spectrum_bins)
+            if any(b.spectrum_bins != bins for b in parts):
+                raise ValueError("blocks carry spectra on different range bins")
+            spectra = {c: cat([b.spectra[c] for b in parts]) for c in criteria}
         return SimulationBlock(
             indices=idx[order],
             damage={c: cat([b.damage[c] for b in parts]) for c in criteria},
             s0=cat([b.s0 for b in parts]),
             theta=cat([b.theta for b in parts]),
             speed_kmh=cat([b.speed_kmh for b in parts]),
+            spectra=spectra,
+            spectrum_bins=bins,
         )
 
 
@@ -498,7 +536,12 @@ def simulate_customers(
     """Simulate the given customers over all 15 situations.
 
     Only one profile is alive at a time, whatever the campaign size, and the responses are never
-    stored: `roadload._fused.simulate_damage` counts them as it simulates.
+    stored: `roadload._fused.simulate_damage` counts them as it simulates, the damage and, in
+    the same pass, each criterion's rainflow range spectrum on `default_range_bins` (the
+    damage is bit for bit that of the damage-only kernel). Measured on the development machine
+    for a 20 km float32 profile, the spectra add 15–24 % to the kernel's time with two criteria
+    (about 1.1 ms on 4.5–7 ms) and about 20 % with four, some 6 % of a profile's whole cost
+    with its generation (12 ms).
 
     Parameters
     ----------
@@ -523,7 +566,8 @@ def simulate_customers(
     Returns
     -------
     SimulationBlock
-        S0 and θ of shape (n, 15) for one road per situation, (n, 15, k) for k > 1.
+        S0 and θ of shape (n, 15) for one road per situation, (n, 15, k) for k > 1; spectra of
+        shape (n, 15, 3, nbins + 2) per criterion, summed over the k roads.
     """
     idx = np.array(sorted(set(int(i) for i in indices)), dtype=np.int64)
     if idx.size and idx[0] < 0:
@@ -531,6 +575,9 @@ def simulate_customers(
     n = idx.size
     criteria = settings.criteria
     damage = {c: np.empty((n, N_SITUATIONS)) for c in criteria}
+    bins = {c: default_range_bins(c) for c in criteria}
+    bin_list = [bins[c] for c in criteria]
+    spectra = {c: np.empty((n, N_SITUATIONS, 3, bins[c].n_bins + 2)) for c in criteria}
     roads = settings.roads_per_situation
     s0 = np.empty((n, N_SITUATIONS, roads))
     theta = np.empty((n, N_SITUATIONS, roads))
@@ -549,23 +596,39 @@ def simulate_customers(
                 s0[row, j, r], theta[row, j, r], profile = _situation_road(
                     dataset, settings, seed, int(customer), j, road=r, dtype=np.float32
                 )
-                # One pass: simulation and rainflow counting of every criterion, no response
-                # stored.
-                values = simulate_damage(
-                    model, profile.heights, settings.basquin_beta, outputs=criteria
+                # One pass: simulation, rainflow counting and binning of every criterion, no
+                # response stored.
+                values, found = simulate_damage(
+                    model,
+                    profile.heights,
+                    settings.basquin_beta,
+                    outputs=criteria,
+                    spectra=bin_list,
                 )
                 for c, criterion in enumerate(criteria):
+                    sp = found[c]
+                    moments = (sp.counts, sp.range_sums, sp.range_square_sums)
                     # Road 0 is assigned, not added to 0.0, so one road keeps its exact bits.
                     if r == 0:
                         damage[criterion][row, j] = values[c]
+                        spectra[criterion][row, j] = moments
                     else:
                         damage[criterion][row, j] += values[c]
+                        spectra[criterion][row, j] += moments
                 del profile
             if progress is not None:
                 progress(1)
     if roads == 1:  # the shape of one road per situation, as before the setting existed
         s0, theta = np.ascontiguousarray(s0[:, :, 0]), np.ascontiguousarray(theta[:, :, 0])
-    return SimulationBlock(indices=idx, damage=damage, s0=s0, theta=theta, speed_kmh=speed)
+    return SimulationBlock(
+        indices=idx,
+        damage=damage,
+        s0=s0,
+        theta=theta,
+        speed_kmh=speed,
+        spectra=spectra,
+        spectrum_bins=bins,
+    )
 
 
 def effective_vehicle(
@@ -643,9 +706,14 @@ def warm_up_kernels(vehicle: Vehicle, settings: CampaignSettings) -> None:
     model = discretize(vehicle.quarter_car(SITUATIONS[0].payload), 1e-3, hold="foh")
     # The white-noise kernel, for the float32 buffer the campaign's profiles use.
     standard_normals(np.random.default_rng(0), 16, np.float32)
-    # float32, as `simulate_customers` feeds it; simulate_damage compiles one variant per dtype.
+    # float32, as `simulate_customers` feeds it; simulate_damage compiles one variant per dtype,
+    # and the campaign always counts spectra (the spectra kernel, not the damage-only one).
     simulate_damage(
-        model, np.zeros(16, dtype=np.float32), settings.basquin_beta, outputs=settings.criteria
+        model,
+        np.zeros(16, dtype=np.float32),
+        settings.basquin_beta,
+        outputs=settings.criteria,
+        spectra=[default_range_bins(c) for c in settings.criteria],
     )
 
 

@@ -11,6 +11,7 @@ import secrets
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from fractions import Fraction
 from pathlib import Path
 from typing import IO, Any
 
@@ -25,6 +26,7 @@ from roadload._campaign import (
     run_simulations,
 )
 from roadload._datasets import RegionDataset
+from roadload._fused import RangeBins, RangeSpectrum
 from roadload._population import (
     CONVERGENCE_STREAM,
     Interval,
@@ -60,6 +62,12 @@ INLINE_CUSTOMERS_MAX = 100_000
 SIDECAR_SUFFIX = ".customers.bin"
 """The sidecar of ``result.json`` is ``result.json.customers.bin``, in the same directory."""
 
+SPECTRA_SIDECAR_SUFFIX = ".spectra.bin"
+"""The range spectra of ``result.json`` are in ``result.json.spectra.bin``, beside it."""
+
+SPECTRUM_QUANTITIES = ("counts", "range_sums", "range_sq_sums")
+"""The three sums along axis 2 of every stored spectrum: Σn, Σn·Δ and Σn·Δ² per bin."""
+
 SIDECAR_ALIGNMENT = 64
 """Byte alignment of every array in the sidecar (a cache line; any dtype's alignment divides it)."""
 
@@ -93,6 +101,11 @@ def sidecar_name(result_name: str) -> str:
     ``result.json`` → ``result.json.customers.bin``; the sidecar sits in the same directory.
     """
     return result_name + SIDECAR_SUFFIX
+
+
+def spectra_sidecar_name(result_name: str) -> str:
+    """Return the spectra sidecar's file name: ``result.json`` → ``result.json.spectra.bin``."""
+    return result_name + SPECTRA_SIDECAR_SUFFIX
 
 
 def _aligned(n: int) -> int:
@@ -173,28 +186,24 @@ class CustomerArrays:
             stream.write(chunk)
 
 
-def _map_sidecar(
-    manifest: Any, base_dir: Path, criteria: tuple[str, ...], m: int, *, verify: bool
-) -> dict[str, npt.NDArray[Any]]:
-    """Map a sidecar read-only and return its arrays by manifest name (views, nothing read)."""
+def _map_file(
+    manifest: Any, base_dir: Path, member: str, kind: str, *, verify: bool
+) -> npt.NDArray[np.uint8]:
+    """Map the sidecar a manifest names read-only, after checking its name, size (and hash)."""
     if not isinstance(manifest, Mapping):
-        raise ResultError("damaged result document: customer_arrays is not an object")
+        raise ResultError(f"damaged result document: {member} is not an object")
     name = manifest["file"]
     # A bare file name only: a document must not point the reader anywhere else on the disk.
     if not isinstance(name, str) or name in ("", ".", "..") or "/" in name or "\\" in name:
-        raise ResultError(f"customer_arrays.file must be a file name, got {name!r}")
+        raise ResultError(f"{member}.file must be a file name, got {name!r}")
     path = base_dir / name
     expected = manifest["bytes"]
     if not isinstance(expected, int) or isinstance(expected, bool) or expected <= 0:
-        raise ResultError(
-            f"customer_arrays.bytes must be a positive whole number, got {expected!r}"
-        )
+        raise ResultError(f"{member}.bytes must be a positive whole number, got {expected!r}")
     try:
         size = path.stat().st_size
     except FileNotFoundError:
-        raise ResultError(
-            f"{path}: the customer-array sidecar named by result.json is missing"
-        ) from None
+        raise ResultError(f"{path}: the {kind} sidecar named by result.json is missing") from None
     if size != expected:
         raise ResultError(
             f"{path}: sidecar of {size} bytes where result.json says {expected} "
@@ -205,30 +214,128 @@ def _map_sidecar(
         digest = hashlib.sha256(mapped.data).hexdigest()
         if digest != manifest["sha256"]:
             raise ResultError(f"{path}: sidecar SHA-256 {digest} differs from result.json's")
+    return mapped
+
+
+def _sidecar_present(manifest: Any, base_dir: Path) -> bool:
+    """Return whether the file a sidecar manifest names exists.
+
+    A bad name counts as present, so that `_map_file` refuses it.
+    """
+    name = manifest.get("file") if isinstance(manifest, Mapping) else None
+    if not isinstance(name, str) or name in ("", ".", "..") or "/" in name or "\\" in name:
+        return True
+    return (base_dir / name).exists()
+
+
+def _mapped_array(
+    mapped: npt.NDArray[np.uint8], spec: Any, key: str, dtype: str, shape: tuple[int, ...]
+) -> npt.NDArray[Any]:
+    """Return one array of a mapped sidecar as a read-only view, after checking its spec."""
+    got, offset = spec["dtype"], spec["offset"]
+    if got != dtype:
+        raise ResultError(f"sidecar array {key}: dtype {got!r}, expected {dtype!r}")
+    if tuple(spec["shape"]) != shape:
+        raise ResultError(f"sidecar array {key}: shape {tuple(spec['shape'])}, expected {shape}")
+    nbytes = math.prod(shape) * np.dtype(dtype).itemsize
+    if not isinstance(offset, int) or offset < 0 or offset + nbytes > mapped.shape[0]:
+        raise ResultError(f"sidecar array {key}: offset {offset!r} outside the file")
+    # np.asarray: a plain read-only ndarray view of the mapping (no copy, no read yet).
+    return np.asarray(mapped[offset : offset + nbytes]).view(np.dtype(dtype)).reshape(shape)
+
+
+def _map_sidecar(
+    manifest: Any, base_dir: Path, criteria: tuple[str, ...], m: int, *, verify: bool
+) -> dict[str, npt.NDArray[Any]]:
+    """Map a sidecar read-only and return its arrays by manifest name (views, nothing read)."""
+    mapped = _map_file(manifest, base_dir, "customer_arrays", "customer-array", verify=verify)
     specs = manifest["arrays"]
     wanted = {f"customers/{c}": ("customers", (m,)) for c in criteria} | {
         "customer_simulation": ("customer_simulation", (m,)),
         "customer_assignment": ("customer_assignment", (m,)),
         "customer_usage_percent": ("customer_usage_percent", (m, N_SITUATIONS)),
     }
-    out: dict[str, npt.NDArray[Any]] = {}
-    for key, (kind, shape) in wanted.items():
-        spec = specs[key]
-        dtype, offset = spec["dtype"], spec["offset"]
-        if dtype != _SIDECAR_DTYPES[kind]:
-            raise ResultError(
-                f"sidecar array {key}: dtype {dtype!r}, expected {_SIDECAR_DTYPES[kind]!r}"
-            )
-        if tuple(spec["shape"]) != shape:
-            raise ResultError(
-                f"sidecar array {key}: shape {tuple(spec['shape'])}, expected {shape}"
-            )
-        nbytes = math.prod(shape) * np.dtype(dtype).itemsize
-        if not isinstance(offset, int) or offset < 0 or offset + nbytes > size:
-            raise ResultError(f"sidecar array {key}: offset {offset!r} outside the file")
-        # np.asarray: a plain read-only ndarray view of the mapping (no copy, no read yet).
-        out[key] = np.asarray(mapped[offset : offset + nbytes]).view(np.dtype(dtype)).reshape(shape)
-    return out
+    return {
+        key: _mapped_array(mapped, specs[key], key, _SIDECAR_DTYPES[kind], shape)
+        for key, (kind, shape) in wanted.items()
+    }
+
+
+def _spectrum_bins_from(entry: Any, criterion: str) -> RangeBins:
+    """Return the `RangeBins` of one criterion from result.json's ``spectra.bins``."""
+    if not isinstance(entry, Mapping):
+        raise ResultError(f"spectra.bins.{criterion} is not an object")
+    per_decade = entry["per_decade"]
+    if not isinstance(per_decade, int) or isinstance(per_decade, bool):
+        raise ResultError(f"spectra.bins.{criterion}.per_decade must be a whole number")
+    try:
+        return RangeBins(float(entry["lower"]), float(entry["upper"]), per_decade)
+    except ValueError as exc:
+        raise ResultError(f"spectra.bins.{criterion}: {exc}") from None
+
+
+def _map_spectra(
+    manifest: Any, base_dir: Path, criteria: tuple[str, ...], n: int, *, verify: bool
+) -> tuple[dict[str, npt.NDArray[np.float64]], dict[str, RangeBins]]:
+    """Map the spectra sidecar read-only: per criterion its (n, 15, 3, nbins + 2) view and bins."""
+    mapped = _map_file(manifest, base_dir, "spectra", "spectra", verify=verify)
+    if list(manifest["quantities"]) != list(SPECTRUM_QUANTITIES):
+        raise ResultError(
+            f"spectra.quantities {manifest['quantities']!r}, expected {list(SPECTRUM_QUANTITIES)}"
+        )
+    bins = {c: _spectrum_bins_from(manifest["bins"][c], c) for c in criteria}
+    spectra = {
+        c: _mapped_array(
+            mapped, manifest["arrays"][c], c, "<f8", (n, N_SITUATIONS, 3, bins[c].n_bins + 2)
+        )
+        for c in criteria
+    }
+    return spectra, bins
+
+
+_SPECTRA_BLOCK = 4096
+"""Spectra per block of `spectra_damage` (4096 × 177 entries: about 6 MB per temporary)."""
+
+
+def spectra_damage(moments: npt.ArrayLike, beta: float) -> npt.NDArray[np.float64]:
+    """Return the pseudo-damage of stored spectra at any Basquin exponent, vectorised.
+
+    `RangeSpectrum.damage` with ``method="mean"`` on every spectrum of an array at once.
+
+    Parameters
+    ----------
+    moments : array_like, shape (..., 3, nbins + 2)
+        Spectra as a result stores them: Σn, Σn·Δ and Σn·Δ² per bin along axis −2.
+    beta : float
+        Basquin exponent β ≥ 0.
+
+    Returns
+    -------
+    numpy.ndarray, shape (...)
+        ``Σ nᵢ Δᵢ^β`` estimated from each bin's count, mean and spread, in (output unit)^β.
+    """
+    b = float(beta)
+    if not math.isfinite(b) or b < 0.0:
+        raise ValueError(f"beta must be a finite number >= 0, got {beta!r}")
+    a = np.asarray(moments, dtype=np.float64)
+    if a.ndim < 2 or a.shape[-2] != 3:
+        raise ValueError(f"spectra must have shape (..., 3, nbins + 2), got {a.shape}")
+    lead = a.shape[:-2]
+    flat = a.reshape(-1, 3, a.shape[-1])
+    out = np.empty(flat.shape[0])
+    # Blocks of spectra: the temporaries stay a few MB whatever N is.
+    for start in range(0, flat.shape[0], _SPECTRA_BLOCK):
+        part = np.asarray(flat[start : start + _SPECTRA_BLOCK])
+        c, s1, s2 = part[:, 0], part[:, 1], part[:, 2]
+        # The very operations of RangeSpectrum.damage, row by row (one spectrum per row).
+        used = c > 0.0
+        safe = np.where(used, c, 1.0)
+        mean = np.where(used, s1 / safe, 0.0)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            rel_var = np.where(mean > 0.0, s2 / safe / (mean * mean) - 1.0, 0.0)
+        terms = c * mean**b * (1.0 + 0.5 * b * (b - 1.0) * np.maximum(rel_var, 0.0))
+        out[start : start + part.shape[0]] = np.sum(terms, axis=-1)
+    return out.reshape(lead)
 
 
 class _StoredPopulation(PopulationDraws):
@@ -375,6 +482,17 @@ class CampaignResult:
     random_streams : int
         Design of the random streams the draws came from: `RANDOM_STREAMS` for a result of this
         release, 1 for one read from a schema-1 file (its roads cannot be rebuilt by streams 2).
+    spectra_unavailable : str or None
+        Why a result whose file has spectra carries none (read by `from_dict` without
+        ``base_dir``); None otherwise. The spectra methods say it in their error.
+
+    Notes
+    -----
+    The range spectra of the simulated profiles are ``simulations.spectra`` (`has_spectra`):
+    from them `profile_damage_at` and `customer_damage_at` give the damage at any Basquin
+    exponent, `customer_spectrum` a virtual customer's spectrum at the target mileage. Results
+    written before spectra were counted (schema 1, earlier schema 2) have none; the spectra
+    methods then raise `ResultError`.
     """
 
     region: str
@@ -392,6 +510,7 @@ class CampaignResult:
     contributions: dict[str, npt.NDArray[np.float64]]
     provenance: dict[str, Any] = field(default_factory=dict)
     random_streams: int = RANDOM_STREAMS
+    spectra_unavailable: str | None = field(default=None, compare=False)
 
     @property
     def customer_simulation(self) -> npt.NDArray[np.int64]:
@@ -422,8 +541,202 @@ class CampaignResult:
         """Return mileage / L: profiles of length L extrapolated to the target mileage."""
         return self.settings.mileage_km / self.settings.profile_length_km
 
+    # -- range spectra ----------------------------------------------------------------------
+    @property
+    def has_spectra(self) -> bool:
+        """Whether the result holds the range spectra of its simulated profiles."""
+        return self.simulations.has_spectra
+
+    def _need_spectra(self, criterion: str | None = None) -> None:
+        if not self.simulations.has_spectra:
+            why = self.spectra_unavailable or (
+                "it was written before campaigns stored spectra (or by a run without them)"
+            )
+            raise ResultError(f"this result holds no rainflow range spectra: {why}")
+        if criterion is not None and criterion not in self.simulations.spectra:
+            raise ValueError(
+                f"criterion must be one of {', '.join(self.simulations.spectra)}, got {criterion!r}"
+            )
+
+    @property
+    def spectrum_bins(self) -> dict[str, RangeBins]:
+        """Range bins of each criterion's spectra.
+
+        Raises
+        ------
+        ResultError
+            When the result holds no spectra (`has_spectra` False).
+        """
+        self._need_spectra()
+        return dict(self.simulations.spectrum_bins)
+
+    def profile_spectra(self, criterion: str) -> npt.NDArray[np.float64]:
+        """Return the spectra of every simulated profile of one criterion.
+
+        Returns
+        -------
+        numpy.ndarray of float64, shape (N, 15, 3, nbins + 2)
+            Per simulated customer and situation (L km, summed over the situation's roads),
+            the Σn, Σn·Δ and Σn·Δ² of its cycles in each entry of ``spectrum_bins[criterion]``
+            (`SPECTRUM_QUANTITIES`); memory-mapped and read-only for a loaded result.
+
+        Raises
+        ------
+        ResultError
+            When the result holds no spectra.
+        ValueError
+            For a criterion the campaign did not count.
+        """
+        self._need_spectra(criterion)
+        return self.simulations.spectra[criterion]
+
+    def profile_spectrum(self, criterion: str, simulation: int, situation: int) -> RangeSpectrum:
+        """Return the spectrum of one simulated profile (customer s, situation j; L km).
+
+        Raises
+        ------
+        ResultError
+            When the result holds no spectra.
+        ValueError
+            For an unknown criterion, or ``simulation`` / ``situation`` out of range.
+        """
+        self._need_spectra(criterion)
+        n = self.settings.simulations_per_situation
+        if not 0 <= simulation < n:
+            raise ValueError(f"simulation must be in 0..{n - 1}, got {simulation}")
+        if not 0 <= situation < N_SITUATIONS:
+            raise ValueError(f"situation must be in 0..{N_SITUATIONS - 1}, got {situation}")
+        counts, sums, squares = self.simulations.spectra[criterion][simulation, situation]
+        return RangeSpectrum(self.simulations.spectrum_bins[criterion], counts, sums, squares)
+
+    def profile_damage_at(self, beta: float) -> dict[str, npt.NDArray[np.float64]]:
+        """Return every simulated profile's pseudo-damage at Basquin exponent ``beta``.
+
+        At the campaign's own β (``settings.basquin_beta``) this is the stored damage, exact;
+        at any other, the estimate from the spectra (`spectra_damage`, the semantics of
+        `RangeSpectrum.damage`), within the binning error docs/spectra.md gives.
+
+        Returns
+        -------
+        dict of str to numpy.ndarray, shape (N, 15)
+            Per criterion, in (output unit)^β.
+
+        Raises
+        ------
+        ResultError
+            When the result holds no spectra.
+        ValueError
+            For a β that is not a finite number >= 0.
+        """
+        self._need_spectra()
+        b = float(beta)
+        if not math.isfinite(b) or b < 0.0:
+            raise ValueError(f"beta must be a finite number >= 0, got {beta!r}")
+        if b == self.settings.basquin_beta:
+            return dict(self.simulations.damage)
+        return {c: spectra_damage(a, b) for c, a in self.simulations.spectra.items()}
+
+    def customer_damage_at(self, beta: float) -> dict[str, npt.NDArray[np.float64]]:
+        """Return every virtual customer's damage at the target mileage at exponent ``beta``.
+
+        ``customer_damage(profile_damage_at(beta)[c], s_c, usage, mileage / L)``, the
+        campaign's own formula; at the campaign's β it is the stored ``customers`` itself (which
+        that formula gave when the result was built).
+
+        Returns
+        -------
+        dict of str to numpy.ndarray, shape (M,)
+            Per criterion, in (output unit)^β.
+
+        Raises
+        ------
+        ResultError
+            When the result holds no spectra.
+        ValueError
+            For a β that is not a finite number >= 0.
+        """
+        profiles = self.profile_damage_at(beta)
+        if float(beta) == self.settings.basquin_beta:
+            return dict(self.customers)
+        index, usage = self.customer_simulation, self.population.usage
+        return {c: customer_damage(d, index, usage, self.scale) for c, d in profiles.items()}
+
+    def _usage_fractions(self, customer: int) -> npt.NDArray[np.float64]:
+        # One row: a mapped population is not turned into (M, 15) fractions for it.
+        if isinstance(self.population, _StoredPopulation):
+            return np.asarray(self.population.usage_percent[customer]) / 100.0
+        return np.asarray(self.population.usage[customer])
+
+    def customer_spectrum(self, customer: int, criterion: str) -> RangeSpectrum:
+        """Return virtual customer c's range spectrum at the target mileage.
+
+        ``(mileage / L) · Σ_j usage[c, j] · spectrum[s_c, j]``: its simulated customer's 15
+        profile spectra weighted by its usage shares and extrapolated to the mileage, as its
+        damage is. Counts are then cycles over the whole mileage.
+
+        Raises
+        ------
+        ResultError
+            When the result holds no spectra.
+        ValueError
+            For an unknown criterion or a customer outside 0..M−1.
+        """
+        self._need_spectra(criterion)
+        m = self.population.assignment.shape[0]
+        if not 0 <= customer < m:
+            raise ValueError(f"customer must be in 0..{m - 1}, got {customer}")
+        s = int(self.customer_simulation[customer])
+        moments = self.scale * np.einsum(
+            "j,jqb->qb", self._usage_fractions(customer), self.simulations.spectra[criterion][s]
+        )
+        return RangeSpectrum(self.simulations.spectrum_bins[criterion], *moments)
+
+    def quantile_customer(self, q: float, criterion: str, *, beta: float | None = None) -> int:
+        """Return the index of the virtual customer whose damage is the q-quantile.
+
+        Nearest rank: with the M customers sorted by damage (stable, so ties keep index order),
+        the one at sorted position ``max(ceil(q · M), 1) − 1``; q is read as the decimal it
+        prints as (0.9 is 9/10, not its binary value just above), so q = 0.9 of M = 300 is
+        position 269, the 270th smallest. This is a customer's own damage, never an
+        interpolation between two, unlike ``quantiles`` (numpy's linear interpolation).
+
+        Parameters
+        ----------
+        q : float
+            Quantile level in [0, 1].
+        criterion : str
+            One of the campaign's criteria.
+        beta : float, optional
+            Rank by the damage at this exponent (`customer_damage_at`); default the
+            campaign's β (the stored ``customers``).
+
+        Raises
+        ------
+        ResultError
+            When the result holds no spectra.
+        ValueError
+            For q outside [0, 1] or an unknown criterion.
+        """
+        self._need_spectra(criterion)
+        level = float(q)
+        if not 0.0 <= level <= 1.0:
+            raise ValueError(f"q must be in [0, 1], got {q!r}")
+        damage = (
+            self.customers[criterion] if beta is None else self.customer_damage_at(beta)[criterion]
+        )
+        m = damage.shape[0]
+        position = max(math.ceil(Fraction(repr(level)) * m), 1) - 1
+        order = np.argsort(damage, kind="stable")
+        return int(order[position])
+
     # -- JSON -------------------------------------------------------------------------------
-    def _document(self, *, lists: bool, sidecar: CustomerArrays | None) -> dict[str, Any]:
+    def _document(
+        self,
+        *,
+        lists: bool,
+        sidecar: CustomerArrays | None,
+        spectra: CustomerArrays | None = None,
+    ) -> dict[str, Any]:
         # One builder for both forms: JSON-ready lists (to_dict) or numpy arrays that
         # encode_document writes directly, without an M-long list of Python floats.
         def out(a: npt.NDArray[Any]) -> Any:
@@ -460,6 +773,14 @@ class CampaignResult:
             doc["customer_usage_percent"] = out(self.customer_usage_percent)
         else:
             doc["customer_arrays"] = sidecar.manifest()
+        if spectra is not None:
+            doc["spectra"] = spectra.manifest() | {
+                "bins": {
+                    c: {"lower": b.lower, "upper": b.upper, "per_decade": b.per_decade}
+                    for c, b in sim.spectrum_bins.items()
+                },
+                "quantities": list(SPECTRUM_QUANTITIES),
+            }
         doc |= {
             "quantiles": self.quantiles,
             "design_quantile_interval": {
@@ -477,11 +798,29 @@ class CampaignResult:
     def to_dict(self) -> dict[str, Any]:
         """Return the result.json document with every per-customer array inline, as lists.
 
-        This is the whole result at any M (readers accept it at any M); `save` and
+        This is the whole result at any M (readers accept it at any M) but for the range
+        spectra, which JSON does not hold (N × 15 × 3 × 177 numbers per criterion): `save`
+        writes them to their own sidecar (`spectra_arrays`). `save` and
         `document_and_sidecar` move the per-customer arrays to a sidecar above
         `INLINE_CUSTOMERS_MAX` customers.
         """
         return self._document(lists=True, sidecar=None)
+
+    def spectra_arrays(self, result_name: str = "result.json") -> CustomerArrays | None:
+        """Return the spectra laid out as the spectra sidecar of ``result_name`` (None: none).
+
+        One float64 array per criterion, shape (N, 15, 3, nbins + 2), named by the criterion,
+        in the layout of `CustomerArrays`.
+        """
+        if not self.simulations.has_spectra:
+            return None
+        return CustomerArrays(
+            file=spectra_sidecar_name(result_name),
+            arrays=tuple(
+                (c, np.ascontiguousarray(a, dtype="<f8"))
+                for c, a in self.simulations.spectra.items()
+            ),
+        )
 
     def customer_arrays(self, result_name: str = "result.json") -> CustomerArrays:
         """Return the per-customer arrays laid out as the sidecar of ``result_name``."""
@@ -509,6 +848,8 @@ class CampaignResult:
 
         For a caller with its own durable writer: write ``sidecar`` (when not None) as
         ``sidecar.file`` next to the result file first, then the bytes as ``result_name``.
+        The document has no ``spectra`` member (its sidecar is not returned): to keep the
+        spectra, use `document_and_sidecars`.
 
         Parameters
         ----------
@@ -522,22 +863,47 @@ class CampaignResult:
         ValueError
             When the result holds NaN or an infinity.
         """
+        content, sidecar, _ = self._encode(result_name, inline_max, spectra=False)
+        return content, sidecar
+
+    def document_and_sidecars(
+        self, result_name: str = "result.json", *, inline_max: int | None = None
+    ) -> tuple[bytes, CustomerArrays | None, CustomerArrays | None]:
+        """Return result.json's bytes, its customer sidecar and its spectra sidecar.
+
+        As `document_and_sidecar`, with the spectra: write each sidecar that is not None
+        (``spectra`` whenever the result has spectra) next to the result file first, then
+        the bytes as ``result_name``.
+
+        Raises
+        ------
+        ValueError
+            When the result holds NaN or an infinity.
+        """
+        return self._encode(result_name, inline_max, spectra=True)
+
+    def _encode(
+        self, result_name: str, inline_max: int | None, *, spectra: bool
+    ) -> tuple[bytes, CustomerArrays | None, CustomerArrays | None]:
         limit = INLINE_CUSTOMERS_MAX if inline_max is None else inline_max
         m = self.population.assignment.shape[0]
         sidecar = self.customer_arrays(result_name) if m > limit else None
-        if sidecar is not None:
+        binned = self.spectra_arrays(result_name) if spectra else None
+        for part in (sidecar, binned):
             # The same refusal as inline: a sidecar is result.json's arrays, not a new format.
-            for name, a in sidecar.arrays:
+            for name, a in part.arrays if part is not None else ():
                 _check_finite(a, name)
-        return encode_document(self._document(lists=False, sidecar=sidecar)), sidecar
+        doc = self._document(lists=False, sidecar=sidecar, spectra=binned)
+        return encode_document(doc), sidecar, binned
 
     def save(self, path: str | os.PathLike[str], *, inline_max: int | None = None) -> None:
-        """Write result.json (and its sidecar above the inline limit) durably.
+        """Write result.json, its spectra sidecar and (above the inline limit) its customers'.
 
-        The sidecar first, then result.json: each under a unique temporary name in the same
+        The sidecars first, then result.json: each under a unique temporary name in the same
         directory, flushed, fsynced and renamed into place, then the directory fsynced; a crash
         never leaves a result.json naming a missing or partial sidecar. A stale sidecar of an
-        earlier save to the same path is removed when the new result keeps its arrays inline.
+        earlier save to the same path is removed when the new result keeps its arrays inline,
+        and a stale spectra sidecar when the new result has no spectra.
 
         Parameters
         ----------
@@ -547,9 +913,11 @@ class CampaignResult:
             Most customers kept inline; defaults to `INLINE_CUSTOMERS_MAX`.
         """
         target = Path(path)
-        content, sidecar = self.document_and_sidecar(target.name, inline_max=inline_max)
-        if sidecar is not None:
-            _durable_write(target.with_name(sidecar.file), sidecar.write)
+        content, sidecar, spectra = self.document_and_sidecars(target.name, inline_max=inline_max)
+        written = [part for part in (sidecar, spectra) if part is not None]
+        for part in written:
+            _durable_write(target.with_name(part.file), part.write)
+        if written:
             _fsync_directory(target.parent)
 
         def write_document(stream: IO[bytes]) -> None:
@@ -558,6 +926,8 @@ class CampaignResult:
         _durable_write(target, write_document)
         if sidecar is None:
             target.with_name(sidecar_name(target.name)).unlink(missing_ok=True)
+        if spectra is None:
+            target.with_name(spectra_sidecar_name(target.name)).unlink(missing_ok=True)
         _fsync_directory(target.parent)
 
     @classmethod
@@ -575,16 +945,20 @@ class CampaignResult:
         doc : mapping
             The parsed result.json.
         base_dir : path-like, optional
-            Directory of result.json; needed when the document names a sidecar.
+            Directory of result.json; needed when the document names a customer sidecar.
+            Without it the spectra sidecar is not mapped: the result then has no spectra
+            (`has_spectra` False, and `spectra_unavailable` says why).
         verify : bool
-            Check the sidecar's SHA-256 too (reads the whole file); its size is always checked.
+            Check the sidecars' SHA-256 too (reads the whole files); their size is always
+            checked.
 
         Raises
         ------
         ResultError
             When the document is not a campaign result of a known schema version, or is
             damaged, or names a sidecar that is missing, of the wrong size (or, with
-            ``verify``, of the wrong content), or names one with no ``base_dir``.
+            ``verify``, of the wrong content), or names a customer sidecar with no
+            ``base_dir``.
         """
         if doc.get("kind") != "roadload.campaign_result":
             raise ResultError("not a roadload campaign result (no kind 'roadload.campaign_result')")
@@ -612,12 +986,36 @@ class CampaignResult:
             draws = doc["draws"]
             k = settings.roads_per_situation
             road_shape = (n, N_SITUATIONS) if k == 1 else (n, N_SITUATIONS, k)
+            spectra: dict[str, npt.NDArray[np.float64]] = {}
+            bins: dict[str, RangeBins] = {}
+            unavailable = None
+            if "spectra" in doc:
+                if base_dir is None:
+                    unavailable = (
+                        f"its spectra are in the sidecar {doc['spectra'].get('file')!r}, not "
+                        "mapped because the result was read without base_dir (the directory "
+                        "of result.json; CampaignResult.load gives it)"
+                    )
+                elif not _sidecar_present(doc["spectra"], Path(base_dir)):
+                    # Unlike the customers' sidecar, the spectra are not needed to read, show
+                    # or compare the result: a result.json copied without them stays readable,
+                    # only what needs spectra (schedules, exceedance plots) says why it can't.
+                    unavailable = (
+                        f"its spectra sidecar {doc['spectra'].get('file')!r} is not beside "
+                        f"result.json in {base_dir}; copy it there to use the spectra"
+                    )
+                else:
+                    spectra, bins = _map_spectra(
+                        doc["spectra"], Path(base_dir), criteria, n, verify=verify
+                    )
             block = SimulationBlock(
                 indices=np.arange(n, dtype=np.int64),
                 damage={c: arr(doc["simulations"][c], (n, N_SITUATIONS)) for c in criteria},
                 s0=arr(draws["S0"], road_shape),
                 theta=arr(draws["theta"], road_shape),
                 speed_kmh=arr(draws["speed_kmh"], (n, N_SITUATIONS)),
+                spectra=spectra,
+                spectrum_bins=bins,
             )
             m = int(settings.virtual_customers or 0)
             population: PopulationDraws
@@ -674,6 +1072,7 @@ class CampaignResult:
                 },
                 provenance=dict(doc.get("provenance", {})),
                 random_streams=streams,
+                spectra_unavailable=unavailable,
             )
         except ResultError:
             raise
@@ -688,9 +1087,11 @@ class CampaignResult:
         Parameters
         ----------
         path : path-like
-            The result.json; a sidecar is looked for in the same directory.
+            The result.json; its sidecars (customers, spectra) are looked for in the same
+            directory.
         verify : bool
-            Check the sidecar's SHA-256 too (reads the whole file); its size is always checked.
+            Check the sidecars' SHA-256 too (reads the whole files); their size is always
+            checked.
 
         Raises
         ------

@@ -157,6 +157,31 @@ def get_customers_sidecar(
 
 
 @router.get(
+    "/campaigns/{campaign_id}/result.json.spectra.bin",
+    summary="The result's binary sidecar of range spectra, one per profile and criterion "
+    "(404 for a result without spectra).",
+    response_class=FileResponse,
+    responses={200: {"content": {"application/octet-stream": {}}}},
+)
+def get_spectra_sidecar(
+    campaign_id: int, principal: Reader, session: SessionDep, settings: SettingsDep
+) -> FileResponse:
+    """Stream the spectra sidecar as stored.
+
+    Saved as ``result.json.spectra.bin`` beside ``/results`` saved as ``result.json``, it
+    gives `roadload.CampaignResult.load` the spectra (result.json's ``spectra`` names the
+    file, its size, SHA-256 and bins) that ``roadload schedule`` needs.
+    """
+    with _errors():
+        path = result_files.spectra_sidecar(settings, results.get_campaign(session, campaign_id))
+    return FileResponse(
+        path,
+        media_type="application/octet-stream",
+        filename=f"campaign{campaign_id}_result.json.spectra.bin",
+    )
+
+
+@router.get(
     "/campaigns/{campaign_id}/summary",
     summary="The result without its per-customer arrays: settings, quantiles, intervals, "
     "contributions, convergence, simulations (409 until done).",

@@ -11,8 +11,9 @@ flag, and the files are written durably before the rows naming them are committe
    chunk rows present; the chunk that completes the set sends the aggregation, claimed by a
    conditional update so it is sent once.
 2. `aggregate` merges the chunk files, builds the result with `roadload.build_result`, writes
-   ``result.json`` (and its per-customer sidecar above 100 000 customers) with
-   `roadload.CampaignResult.save` and marks the job succeeded.
+   ``result.json`` (its range-spectra sidecar when the chunks carry spectra, and its
+   per-customer sidecar above 100 000 customers) with `roadload.CampaignResult.save` and marks
+   the job succeeded.
 """
 
 from __future__ import annotations
@@ -388,9 +389,11 @@ def _build_and_save(
     relpath = result_relpath(campaign_id)
     target = settings.data_dir / relpath
     target.parent.mkdir(parents=True, exist_ok=True)
-    # The core writes result.json and, above 100 000 customers, its binary sidecar
-    # (result.json.customers.bin) that the API pages from, each under a unique temporary
-    # name, fsynced and renamed: a crash leaves the old pair or the new one.
+    # The core writes result.json, its range spectra (result.json.spectra.bin, unless a chunk
+    # of an earlier release had none) and, above 100 000 customers, its binary sidecar
+    # (result.json.customers.bin) that the API pages from, the sidecars first, each under a
+    # unique temporary name, fsynced and renamed: no crash leaves a result.json naming a
+    # missing or partial sidecar.
     result.save(target)
     return relpath, []
 

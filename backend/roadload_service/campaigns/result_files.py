@@ -228,15 +228,20 @@ def _check_sizes(path: Path, arrays: PopulationArrays) -> None:
         raise _damaged(path, f"per-customer arrays of lengths {sorted(sizes | {m})}")
 
 
-def sidecar_path(result_path: Path, doc: dict[str, Any]) -> Path | None:
-    """Return the binary sidecar of result.json ``result_path``, or None when it has none.
+def sidecar_path(
+    result_path: Path, doc: dict[str, Any], member: str = "customer_arrays"
+) -> Path | None:
+    """Return a binary sidecar of result.json ``result_path``, or None when it has none.
+
+    ``member`` is the result.json key describing it: ``customer_arrays`` (the per-customer
+    arrays above 100 000 customers) or ``spectra`` (the range spectra of every profile).
 
     Raises
     ------
     CampaignStateError
-        ``customer_arrays`` names a file outside the result's directory.
+        The member names a file outside the result's directory.
     """
-    spec = doc.get("customer_arrays")
+    spec = doc.get(member)
     if spec is None:
         return None
     name = str(spec.get("file", "")) if isinstance(spec, dict) else ""
@@ -358,6 +363,27 @@ def result_sidecar(settings: Settings, campaign: Campaign) -> Path:
     return file
 
 
+def spectra_sidecar(settings: Settings, campaign: Campaign) -> Path:
+    """Return the path of the campaign's ``result.json.spectra.bin``.
+
+    Raises
+    ------
+    CampaignStateError
+        The campaign has not succeeded, or its result file is damaged.
+    CampaignNotFoundError
+        Its result has no spectra (a campaign of an earlier release, or its chunks were
+        computed by one).
+    """
+    path, key = file_key(settings, campaign)
+    file = sidecar_path(path, document(path, key), "spectra")
+    if file is None or not file.is_file():
+        raise CampaignNotFoundError(
+            f"campaign {campaign.id}'s result has no range spectra (it was computed by an "
+            "earlier release); run it again to have them"
+        )
+    return file
+
+
 def result_document(settings: Settings, campaign: Campaign) -> dict[str, Any]:
     """Return the parsed result.json (shared: callers must not modify it).
 
@@ -381,8 +407,9 @@ def campaign_result(settings: Settings, campaign: Campaign) -> CampaignResult:
         doc = document(path, key)
         if "customer_arrays" in doc:
             return _mapped_result(path, doc)
-        # Inline: build it from the cached summary and arrays, without parsing again.
-        return CampaignResult.from_dict(doc)
+        # Inline: build it from the cached summary and arrays, without parsing again; the
+        # directory is given for the spectra sidecar, mapped (not read) when there is one.
+        return CampaignResult.from_dict(doc, base_dir=path.parent)
 
     try:
         return _RESULTS.get(key, make)

@@ -91,6 +91,37 @@ def test_create_run_and_results_equal_the_library(
     roadload.CampaignResult.from_dict(doc)
 
 
+def test_the_spectra_sidecar_downloads_beside_result_json_and_loads(
+    client: StrictClient, engineer: Actor, run_inline: Callable[[int], None], tmp_path: Any
+) -> None:
+    cid = run_campaign(client, engineer, run_inline)["id"]
+    base = f"{API}/campaigns/{cid}"
+    doc = client.get(f"{base}/results", headers=engineer.headers)
+    blob = client.get(f"{base}/result.json.spectra.bin", headers=engineer.headers)
+    assert blob.status_code == 200
+    assert blob.headers["content-type"] == "application/octet-stream"
+    assert doc.json()["spectra"]["bytes"] == len(blob.content)
+    (tmp_path / "result.json").write_bytes(doc.content)
+    alone = roadload.CampaignResult.load(tmp_path / "result.json")
+    assert not alone.has_spectra  # readable without them, saying why
+    (tmp_path / "result.json.spectra.bin").write_bytes(blob.content)
+    again = roadload.CampaignResult.load(tmp_path / "result.json", verify=True)
+    settings = roadload.CampaignSettings.from_dict(
+        {k: v for k, v in SMALL.items() if k in CAMPAIGN_SETTING_NAMES}
+    )
+    expected = roadload.run_campaign(
+        roadload.reference_region("A"), roadload.DEFAULT_VEHICLE, settings, 7
+    )
+    for c in settings.criteria:
+        # The chunks' spectra merged by the service are the library's, bit for bit.
+        np.testing.assert_array_equal(again.profile_spectra(c), expected.profile_spectra(c))
+    # A campaign without spectra (an earlier release's) has no such file: 404 saying why.
+    assert_problem(
+        client.get(f"{API}/campaigns/999999/result.json.spectra.bin", headers=engineer.headers),
+        404,
+    )
+
+
 def test_csv_downloads(
     client: StrictClient, engineer: Actor, run_inline: Callable[[int], None]
 ) -> None:

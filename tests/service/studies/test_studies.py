@@ -70,8 +70,10 @@ def _without_provenance(doc: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in doc.items() if k != "provenance"}
 
 
-def _saved(result: roadload.CampaignResult, tmp_path: Path, name: str) -> dict[str, Any]:
-    path = tmp_path / name
+def _saved(result: roadload.CampaignResult, directory: Path) -> dict[str, Any]:
+    # Saved as result.json, as the service names it: the spectra sidecar's name in it follows.
+    directory.mkdir(parents=True)
+    path = directory / "result.json"
     result.save(path)
     doc: dict[str, Any] = json.loads(path.read_text("utf-8"))
     return doc
@@ -114,7 +116,7 @@ def test_create_run_and_results_equal_the_core(
     for index, result in expected.results.items():
         got = client.get(f"{STUDIES}/{sid}/variants/{index}/results", headers=engineer.headers)
         assert got.status_code == 200
-        want = _saved(result, tmp_path, f"variant{index}.json")
+        want = _saved(result, tmp_path / f"variant{index}")
         assert _without_provenance(got.json()) == _without_provenance(want)
     assert_problem(
         client.get(f"{STUDIES}/{sid}/variants/3/results", headers=engineer.headers), 404, "variant"
