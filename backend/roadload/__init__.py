@@ -23,9 +23,13 @@ Campaign and population
 Studies
     `run_study`, `plan_study`, `parse_factor`, `factor_from_dict`, `preset_factors`, `PRESETS`,
     `variant_result`, `study_document`, `Factor`, `Variant`, `StudyPlan`, `Study`, `StudyError`
+Proving-ground schedules
+    `plan_schedule`, `ScheduleResult`, `parse_event`, `EventSpec`, `EventRoad`, `event_road`,
+    `lap_damage`, `event_lap`, `EventLap`, `ScheduleError`, `EventError`
 Result files
     `SCHEMA_VERSION`, `READABLE_SCHEMA_VERSIONS`, `RANDOM_STREAMS`, `INLINE_CUSTOMERS_MAX`,
-    `CustomerArrays`, `sidecar_name`, `encode_document`
+    `CustomerArrays`, `sidecar_name`, `encode_document`; spectra: `spectra_sidecar_name`,
+    `SPECTRA_SIDECAR_SUFFIX`, `SPECTRUM_QUANTITIES`, `spectra_damage`
 Profile files
     `write_profile_csv`, `read_profile_csv`, `write_opencrg`, `read_opencrg`
 Workers and plots
@@ -133,6 +137,8 @@ from roadload._result import (
     READABLE_SCHEMA_VERSIONS,
     SCHEMA_VERSION,
     SIDECAR_SUFFIX,
+    SPECTRA_SIDECAR_SUFFIX,
+    SPECTRUM_QUANTITIES,
     CampaignResult,
     CustomerArrays,
     ResultError,
@@ -140,6 +146,8 @@ from roadload._result import (
     encode_document,
     run_campaign,
     sidecar_name,
+    spectra_damage,
+    spectra_sidecar_name,
 )
 from roadload._road import (
     ISO_CLASS_BOUNDS,
@@ -150,6 +158,26 @@ from roadload._road import (
     iso8608_class,
     iso8608_psd,
 )
+from roadload._schedule import (
+    DEFAULT_SLOPES,
+    SCHEDULE_KIND,
+    SCHEDULE_METHOD,
+    SCHEDULE_SCHEMA_VERSION,
+    EventLap,
+    ScheduleResult,
+    event_lap,
+    plan_schedule,
+    slope_key,
+)
+from roadload._schedule_events import (
+    EventError,
+    EventRoad,
+    EventSpec,
+    event_road,
+    lap_damage,
+    parse_event,
+)
+from roadload._schedule_solver import ScheduleError
 from roadload._settings import (
     SETTING_INFO_KEY,
     VEHICLE_FACTORS,
@@ -404,4 +432,30 @@ __all__ += [
     "RangeSpectrum",
     "default_range_bins",
     "simulate_damage",
+]
+# Proving-ground schedules (issue 14, docs/schedules.md)
+__all__ += [
+    "DEFAULT_SLOPES",
+    "SCHEDULE_KIND",
+    "SCHEDULE_METHOD",
+    "SCHEDULE_SCHEMA_VERSION",
+    "EventError",
+    "EventLap",
+    "EventRoad",
+    "EventSpec",
+    "ScheduleError",
+    "ScheduleResult",
+    "event_lap",
+    "event_road",
+    "lap_damage",
+    "parse_event",
+    "plan_schedule",
+    "slope_key",
+]
+# Range spectra of every profile in a result (docs/spectra.md)
+__all__ += [
+    "SPECTRA_SIDECAR_SUFFIX",
+    "SPECTRUM_QUANTITIES",
+    "spectra_damage",
+    "spectra_sidecar_name",
 ]

@@ -279,6 +279,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     register_study(sub)
 
+    from roadload_cli.schedule import register as register_schedule
+
+    register_schedule(sub)
+
     # db, admin, backup, restore, api, worker, serve: they import the service only when run.
     from roadload_cli.service_commands import register
 
