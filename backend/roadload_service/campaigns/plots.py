@@ -15,7 +15,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.special import ndtri
 
-from roadload import OUTPUT_UNITS, SITUATIONS, TABLE_QUANTILES
+from roadload import OUTPUT_UNITS, SITUATIONS, TABLE_QUANTILES, CampaignResult
 
 Figure = dict[str, Any]
 
@@ -509,3 +509,129 @@ def life_figure(
             "legend": LEGEND_BELOW,
         },
     }
+
+
+SPECTRUM_QUANTILES: tuple[float, ...] = (0.5, 0.9, 0.99)
+"""Customers whose range-exceedance spectra a campaign shows: the median, 90 % and 99 % ones."""
+
+_QUANTILE_DASHES = ("dot", "dash", "solid")
+
+
+def quantile_customer_spectra(
+    result: CampaignResult, criterion: str, quantiles: Sequence[float] = SPECTRUM_QUANTILES
+) -> list[dict[str, Any]]:
+    """Return the range-exceedance spectrum of each quantile customer of one criterion.
+
+    Each quantile's customer is a real virtual customer (nearest rank,
+    `roadload.CampaignResult.quantile_customer`), its spectrum its profiles' spectra weighted by
+    its usage and extrapolated to the mileage (`roadload.CampaignResult.customer_spectrum`).
+
+    Returns
+    -------
+    list of dict
+        Per quantile: ``quantile``, ``customer``, ``simulated_customer``, ``damage`` (its
+        stored, exact pseudo-damage), ``damage_from_spectrum`` (recomputed from the counts at
+        the campaign's β: the binning error is their ratio), ``range_low`` and ``range_high``
+        (bin edges, signal unit; the underflow and overflow bins are the first and last),
+        ``cycles`` per bin and ``cycles_at_or_above`` each bin's lower edge, over the mileage.
+    """
+    beta = result.settings.basquin_beta
+    out = []
+    for q in quantiles:
+        c = result.quantile_customer(q, criterion)
+        spectrum = result.customer_spectrum(c, criterion)
+        edges = spectrum.bins.edges
+        low = np.concatenate([[0.0], edges])
+        high = np.concatenate([edges, [np.inf]])
+        above = np.cumsum(spectrum.counts[::-1])[::-1]
+        out.append(
+            {
+                "quantile": float(q),
+                "customer": c,
+                "simulated_customer": int(result.customer_simulation[c]),
+                "damage": float(result.customers[criterion][c]),
+                "damage_from_spectrum": float(spectrum.damage(beta)),
+                "range_low": low,
+                "range_high": high,
+                "cycles": spectrum.counts,
+                "cycles_at_or_above": above,
+            }
+        )
+    return out
+
+
+def exceedance_figure(
+    result: CampaignResult, criterion: str, *, color: str | None = None
+) -> Figure:
+    """Return the cumulative range-exceedance spectra of the 50 / 90 / 99 % customers, log-log.
+
+    As durability engineers read a load spectrum: cycles (at the target mileage) whose range is
+    at or above a level, against the level. One trace per quantile customer, in the campaign's
+    colour, told apart by dash and legend; only the levels some cycle reaches are drawn (the
+    counts fall to 0 above the largest range, which a log axis cannot show).
+    """
+    unit = OUTPUT_UNITS.get(criterion, "signal unit")
+    data = []
+    for entry, dash in zip(
+        quantile_customer_spectra(result, criterion), _QUANTILE_DASHES, strict=True
+    ):
+        levels, above = entry["range_low"][1:], entry["cycles_at_or_above"][1:]
+        keep = above > 0
+        q = entry["quantile"]
+        data.append(
+            {
+                "type": "scatter",
+                "mode": "lines",
+                "name": f"{100 * q:g} % customer (#{entry['customer']})",
+                "x": _floats(levels[keep]),
+                "y": _floats(above[keep]),
+                "line": {
+                    "dash": dash,
+                    "shape": "hv",
+                    **({} if color is None else {"color": color}),
+                },
+                "hovertemplate": "range ≥ %{x:.3s} " + unit + ": %{y:.3s} cycles<extra>"
+                f"{100 * q:g} %</extra>",
+            }
+        )
+    mileage = result.settings.mileage_km
+    return {
+        "data": data,
+        "layout": {
+            "title": {"text": f"Range exceedance of {criterion} at {engineering(mileage)} km"},
+            "xaxis": {
+                "title": {"text": f"rainflow range ({unit})"},
+                "type": "log",
+                "exponentformat": "power",
+                **AXIS_STYLE,
+            },
+            "yaxis": {
+                "title": {"text": "cycles with range at or above"},
+                "type": "log",
+                "exponentformat": "power",
+                **AXIS_STYLE,
+            },
+            "legend": LEGEND_BELOW,
+        },
+    }
+
+
+def spectra_csv(result: CampaignResult, quantiles: Sequence[float] = SPECTRUM_QUANTILES) -> str:
+    """Return every criterion's quantile-customer spectra as CSV (one row per bin)."""
+    lines = [
+        "criterion,quantile,customer,simulated_customer,range_low,range_high,cycles,"
+        "cycles_at_or_above"
+    ]
+    for criterion in result.settings.criteria:
+        for entry in quantile_customer_spectra(result, criterion, quantiles):
+            who = f"{entry['quantile']!r},{entry['customer']},{entry['simulated_customer']}"
+            head = f"{criterion},{who}"
+            for row in zip(
+                entry["range_low"],
+                entry["range_high"],
+                entry["cycles"],
+                entry["cycles_at_or_above"],
+                strict=True,
+            ):
+                lines.append(head + "," + ",".join(repr(float(v)) for v in row))
+    return "\n".join(lines) + "\n"

@@ -19,6 +19,7 @@ from fastapi.responses import StreamingResponse
 from sqlalchemy.orm import Session
 from starlette.concurrency import run_in_threadpool
 
+from roadload import CampaignResult
 from roadload_service.api.deps import OwnerFilter, SessionDep, SettingsDep
 from roadload_service.api.errors import ProblemError
 from roadload_service.api.text import NulFreeStr
@@ -44,10 +45,12 @@ from roadload_service.campaigns.schemas import (
     SimulationList,
     VariantCreate,
 )
+from roadload_service.campaigns.service import CampaignStateError
 from roadload_service.campaigns.status import campaign_status
 from roadload_service.jobs import service as jobs
 from roadload_service.jobs.http import JobRoutes, accepted, add_job_routes, kind_errors
 from roadload_service.jobs.models import JobStatus
+from roadload_service.settings import Settings
 
 router = APIRouter(tags=["campaigns"])
 
@@ -478,6 +481,56 @@ def plot_convergence(
         doc = result_files.result_document(settings, results.get_campaign(session, campaign_id))
         name = result_files.check_criterion(doc, criterion)
     return plots.convergence_figure(doc, name, color=plots.campaign_color(campaign_id))
+
+
+def _with_spectra(session: Session, settings: Settings, campaign_id: int) -> CampaignResult:
+    """Return the campaign's result, or 409 when it holds no range spectra."""
+    result = result_files.campaign_result(settings, results.get_campaign(session, campaign_id))
+    if not result.has_spectra:
+        raise CampaignStateError(
+            f"campaign {campaign_id}'s result has no range spectra (it was computed by an "
+            "earlier release); run it again to have them"
+        )
+    return result
+
+
+@router.get(
+    "/campaigns/{campaign_id}/plots/spectra",
+    response_model=Figure,
+    summary="Range-exceedance spectra of the 50, 90 and 99 % customers at the target mileage "
+    "(log-log; 409 for a result without spectra).",
+)
+def plot_spectra(
+    campaign_id: int,
+    principal: Reader,
+    session: SessionDep,
+    settings: SettingsDep,
+    criterion: Criterion = None,
+) -> dict[str, Any]:
+    """Return the Plotly figure of the quantile customers' cumulative range spectra."""
+    with _service_errors():
+        result = _with_spectra(session, settings, campaign_id)
+        name = result_files.check_criterion(
+            result_files.result_document(settings, results.get_campaign(session, campaign_id)),
+            criterion,
+        )
+    return plots.exceedance_figure(result, name, color=plots.campaign_color(campaign_id))
+
+
+@router.get(
+    "/campaigns/{campaign_id}/spectra.csv",
+    summary="The 50, 90 and 99 % customers' range spectra of every criterion, one row per bin "
+    "(cycles at the target mileage; 409 for a result without spectra).",
+    response_class=Response,
+    responses={200: {"content": {"text/csv": {}}}},
+)
+def get_spectra_csv(
+    campaign_id: int, principal: Reader, session: SessionDep, settings: SettingsDep
+) -> Response:
+    """Return `plots.spectra_csv` of the campaign as an attachment."""
+    with _service_errors():
+        content = plots.spectra_csv(_with_spectra(session, settings, campaign_id))
+    return _attachment(content, f"campaign{campaign_id}_spectra.csv", "text/csv")
 
 
 @router.get(

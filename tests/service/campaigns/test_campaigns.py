@@ -122,6 +122,49 @@ def test_the_spectra_sidecar_downloads_beside_result_json_and_loads(
     )
 
 
+def test_quantile_customers_spectra_plot_and_csv(
+    client: StrictClient, engineer: Actor, run_inline: Callable[[int], None]
+) -> None:
+    cid = run_campaign(client, engineer, run_inline)["id"]
+    doc = results(client, engineer, cid)
+    criterion = doc["settings"]["criteria"][1]
+    fig = client.get(
+        f"{API}/campaigns/{cid}/plots/spectra",
+        params={"criterion": criterion},
+        headers=engineer.headers,
+    ).json()
+    traces = fig["data"]
+    assert [t["name"].split(" customer")[0] for t in traces] == ["50 %", "90 %", "99 %"]
+    assert fig["layout"]["xaxis"]["type"] == "log" and fig["layout"]["yaxis"]["type"] == "log"
+    assert len({t["line"]["color"] for t in traces}) == 1  # the campaign's one colour
+    for t in traces:
+        y = np.asarray(t["y"])
+        assert np.all(y > 0) and np.all(np.diff(y) <= 0)  # cumulative from the top
+    # The customers are the nearest-rank quantiles of /results' damages, found here anew.
+    damage = np.asarray(doc["customers"][criterion])
+    order = np.argsort(damage, kind="stable")
+    m = damage.size
+    expect = [int(order[max(int(np.ceil(q * m - 1e-9)), 1) - 1]) for q in (0.5, 0.9, 0.99)]
+    assert [int(t["name"].split("#")[1].rstrip(")")) for t in traces] == expect
+
+    response = client.get(f"{API}/campaigns/{cid}/spectra.csv", headers=engineer.headers)
+    assert response.headers["content-type"].startswith("text/csv")
+    rows = list(csv.DictReader(io.StringIO(response.text)))
+    assert {r["criterion"] for r in rows} == set(doc["settings"]["criteria"])
+    mine = [r for r in rows if r["criterion"] == criterion and r["quantile"] == "0.99"]
+    assert {int(r["customer"]) for r in mine} == {expect[2]}
+    cycles = np.array([float(r["cycles"]) for r in mine])
+    above = np.array([float(r["cycles_at_or_above"]) for r in mine])
+    np.testing.assert_allclose(above, np.cumsum(cycles[::-1])[::-1], rtol=1e-12)
+    # Σ n·Δ^β over the bins at their geometric centres is the customer's damage to within
+    # the centre-binning bias (docs/spectra.md: a few % at 25 bins a decade and β = 6).
+    low = np.array([float(r["range_low"]) for r in mine])[1:-1]
+    high = np.array([float(r["range_high"]) for r in mine])[1:-1]
+    beta = doc["settings"]["basquin_beta"]
+    centred = float(np.sum(cycles[1:-1] * np.sqrt(low * high) ** beta))
+    assert centred == pytest.approx(damage[expect[2]], rel=0.05)
+
+
 def test_csv_downloads(
     client: StrictClient, engineer: Actor, run_inline: Callable[[int], None]
 ) -> None:
