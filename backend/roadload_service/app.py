@@ -49,6 +49,7 @@ from roadload_service.measurements import sandbox
 from roadload_service.measurements import views as measurements_views
 from roadload_service.metrics import views as metrics_views
 from roadload_service.reports import views as reports_views
+from roadload_service.schedules import views as schedules_views
 from roadload_service.settings import Settings, get_settings
 from roadload_service.studies import views as studies_views
 from roadload_service.vehicles import views as vehicles_views
@@ -68,6 +69,7 @@ ROUTERS: tuple[APIRouter, ...] = (
     estimations_views.router,
     estimations_views.regions_router,
     studies_views.router,
+    schedules_views.router,
     reports_views.router,
 )
 """Routers included under `API_PREFIX`, in this order."""

@@ -24,6 +24,8 @@ The points, in the order a campaign meets them:
     A worker started a study's chunk unit (attempt counted) and has not read its inputs.
 ``study.mid_aggregate``
     A worker started a study's aggregation (attempt counted) and has written no result.
+``schedule.mid_run``
+    A worker started a schedule (attempt counted) and has not read its inputs.
 
 Outside the jobs:
 
@@ -55,6 +57,7 @@ POINTS = frozenset(
         "estimation.mid_run",
         "study.mid_chunk",
         "study.mid_aggregate",
+        "schedule.mid_run",
         "backup.between_database_and_files",
     }
 )

@@ -25,6 +25,7 @@ from roadload_service.db import Base
 from roadload_service.estimations.models import Estimation
 from roadload_service.jobs.models import Job, JobKind, JobStatus
 from roadload_service.measurements.models import Measurement
+from roadload_service.schedules.models import Schedule
 from roadload_service.studies.models import Study
 from roadload_service.vehicles.models import Vehicle
 
@@ -54,6 +55,7 @@ __all__ = [
     "RevokedToken",
     "RoadTypeStatsRow",
     "Role",
+    "Schedule",
     "Study",
     "UsageRow",
     "User",

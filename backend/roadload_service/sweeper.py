@@ -34,6 +34,8 @@ from roadload_service.jobs import service as jobs
 from roadload_service.jobs.models import Job
 from roadload_service.measurements.models import Measurement
 from roadload_service.measurements.storage import MEASUREMENT_DIR
+from roadload_service.schedules.models import Schedule
+from roadload_service.schedules.storage import SCHEDULE_DIR
 from roadload_service.settings import Settings
 from roadload_service.studies.models import Study
 from roadload_service.studies.storage import STUDY_DIR
@@ -60,6 +62,31 @@ def _remove(path: Path) -> int:
     except FileNotFoundError:
         return 0
     return 1
+
+
+def _sweep_job_dirs(parent: Path, ids: set[int], cutoff: float) -> tuple[int, int]:
+    """Sweep ``parent/<id>/``: old directories of no row, old temporary files in the others.
+
+    Returns
+    -------
+    tuple of int
+        Directories removed, temporary files removed.
+    """
+    dirs = temporary = 0
+    if not parent.is_dir():
+        return dirs, temporary
+    for directory in parent.iterdir():
+        if not directory.is_dir():
+            continue
+        job_id = int(directory.name) if directory.name.isdigit() else None
+        if job_id is None or job_id not in ids:
+            if _older(directory, cutoff):
+                dirs += _remove(directory)
+            continue
+        for path in directory.rglob("*"):
+            if path.is_file() and path.name.endswith(TEMPORARY_SUFFIXES) and _older(path, cutoff):
+                temporary += _remove(path)
+    return dirs, temporary
 
 
 def purge_expired_rows(session_factory: sessionmaker[Session]) -> dict[str, int]:
@@ -102,7 +129,7 @@ def sweep_orphans(
     dict
         Counts removed: ``temporary`` files, ``measurements`` without a row, ``chunks``
         without a row of a finished campaign, ``campaign_dirs`` without a campaign,
-        ``study_dirs`` without a study.
+        ``study_dirs`` without a study, ``schedule_dirs`` without a schedule.
     """
     try:
         purged = purge_expired_rows(session_factory)
@@ -117,6 +144,7 @@ def sweep_orphans(
         "chunks": 0,
         "campaign_dirs": 0,
         "study_dirs": 0,
+        "schedule_dirs": 0,
     }
     root = settings.data_dir
     with session_factory() as session:
@@ -129,6 +157,7 @@ def sweep_orphans(
         }
         chunk_files = set(session.scalars(select(CampaignChunk.result_path)))
         studies = set(session.scalars(select(Study.id)))
+        schedules = set(session.scalars(select(Schedule.id)))
 
     measurements = root / MEASUREMENT_DIR
     if measurements.is_dir():
@@ -163,22 +192,16 @@ def sweep_orphans(
                     and relative not in chunk_files
                 ):
                     report["chunks"] += _remove(path)
-    # A study's chunks have no rows (its units' finished_at says what is stored), so only
-    # the directories of deleted studies and cut-short atomic writes are orphans here.
-    study_root = root / STUDY_DIR
-    if study_root.is_dir():
-        for directory in study_root.iterdir():
-            if not directory.is_dir():
-                continue
-            sid = int(directory.name) if directory.name.isdigit() else None
-            if sid is None or sid not in studies:
-                if _older(directory, cutoff):
-                    report["study_dirs"] += _remove(directory)
-                continue
-            for path in directory.rglob("*"):
-                if path.is_file() and path.name.endswith(TEMPORARY_SUFFIXES):
-                    if _older(path, cutoff):
-                        report["temporary"] += _remove(path)
+    # A study's chunks have no rows (its units' finished_at says what is stored), nor has a
+    # schedule's schedule.json before its row names it, so only the directories of deleted
+    # studies and schedules and cut-short atomic writes are orphans there.
+    for directory_name, ids, key in (
+        (STUDY_DIR, studies, "study_dirs"),
+        (SCHEDULE_DIR, schedules, "schedule_dirs"),
+    ):
+        removed, temporary = _sweep_job_dirs(root / directory_name, ids, cutoff)
+        report[key] += removed
+        report["temporary"] += temporary
     if any(report.values()):
         log.info("sweeper: removed %s", report)
     return report

@@ -181,5 +181,6 @@ def test_file_columns_name_every_kind_of_job_file() -> None:
         ("dataset_versions", "survey_path"),
         ("estimations", "profile_path"),
         ("measurements", "stored_path"),
+        ("schedules", "result_path"),
         ("studies", "result_path"),
     ]

@@ -95,6 +95,7 @@ def test_sweep_removes_old_unreferenced_files_only(migrated_settings: Settings) 
         "chunks": 1,
         "campaign_dirs": 1,
         "study_dirs": 0,
+        "schedule_dirs": 0,
     }
     assert all(p.exists() for p in kept), [p for p in kept if not p.exists()]
     assert not any(p.exists() for p in removed), [p for p in removed if p.exists()]
@@ -134,6 +135,8 @@ def test_sweep_removes_deleted_studies_directories_and_cut_short_writes(
     ]
     cut_short = _file(data / f"studies/{sid}/variants/0/result.json.tmp")
     young_ghost = _file(data / "studies/987654320/study.json", age_s=60).parent
+    schedule_ghost = _file(data / "schedules/987654322/schedule.json").parent
+    os.utime(schedule_ghost, (time.time() - 2 * HOUR,) * 2)
     ghost = _file(data / "studies/987654321/variants/0/chunks/00000.npz").parents[3]
     then = time.time() - 2 * HOUR
     os.utime(ghost, (then, then))
@@ -141,6 +144,7 @@ def test_sweep_removes_deleted_studies_directories_and_cut_short_writes(
     report = sweep_orphans(factory, settings, min_age_s=HOUR)
 
     assert report["study_dirs"] == 1 and report["temporary"] == 1, report
+    assert report["schedule_dirs"] == 1 and not schedule_ghost.exists()
     assert all(p.exists() for p in kept), [p for p in kept if not p.exists()]
     assert not cut_short.exists() and not ghost.exists()
     assert young_ghost.exists()  # a study whose row may be committing right now

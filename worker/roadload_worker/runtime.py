@@ -16,6 +16,7 @@ from sqlalchemy.orm import Session, sessionmaker
 # The job kinds the reaper walks register themselves on import.
 import roadload_service.campaigns.scheduled
 import roadload_service.estimations.scheduled
+import roadload_service.schedules.scheduled
 import roadload_service.studies.scheduled  # noqa: F401
 from roadload_service.db import create_db_engine, session_factory
 from roadload_service.jobs.kinds import reap

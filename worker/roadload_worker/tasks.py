@@ -2,7 +2,7 @@
 
 The logic (attempts, idempotence, storage, progress) lives in the kinds' flows
 (`roadload_service.campaigns.flows`, `roadload_service.estimations.flows`,
-`roadload_service.studies.flows`) on the protocol of
+`roadload_service.studies.flows`, `roadload_service.schedules.flows`) on the protocol of
 `roadload_service.jobs`, and the numbers in `roadload`; a task only adapts Celery to them.
 """
 
@@ -21,9 +21,11 @@ from roadload_service.jobs.queue import (
     TASK_CHUNK,
     TASK_ESTIMATION,
     TASK_REAP,
+    TASK_SCHEDULE,
     TASK_STUDY_AGGREGATE,
     TASK_STUDY_CHUNK,
 )
+from roadload_service.schedules import flows as schedules
 from roadload_service.settings import get_settings
 from roadload_service.studies import flows as studies
 from roadload_worker.app import celery_app, worker_settings
@@ -108,6 +110,11 @@ def _study_aggregate(study_id: int) -> None:
     _bounded(studies.aggregate, studies.fail_study, study_id, what="the aggregation")
 
 
+def _schedule_run(schedule_id: int) -> None:
+    """Simulate a schedule's events and store its schedule.json."""
+    _bounded(schedules.run_schedule, schedules.fail_schedule, schedule_id, what="the schedule")
+
+
 def _jobs_reap() -> dict[str, Any]:
     """Reconcile the database with the broker once (also runs on a timer in every worker)."""
     return reap_now(worker_settings.reaper_stale_s)
@@ -121,3 +128,4 @@ jobs_reap = celery_app.task(name=TASK_REAP)(_jobs_reap)
 estimation_run = celery_app.task(name=TASK_ESTIMATION)(_estimation_run)
 study_chunk = celery_app.task(name=TASK_STUDY_CHUNK)(_study_chunk)
 study_aggregate = celery_app.task(name=TASK_STUDY_AGGREGATE)(_study_aggregate)
+schedule_run = celery_app.task(name=TASK_SCHEDULE)(_schedule_run)

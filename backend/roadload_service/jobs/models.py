@@ -23,6 +23,7 @@ class JobKind(StrEnum):
     ESTIMATION = "estimation"
     AGGREGATION = "aggregation"
     STUDY = "study"
+    SCHEDULE = "schedule"
 
 
 class JobStatus(StrEnum):

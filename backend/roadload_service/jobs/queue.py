@@ -23,6 +23,7 @@ TASK_REAP = "roadload.jobs.reap"
 TASK_ESTIMATION = "roadload.estimation.run"
 TASK_STUDY_CHUNK = "roadload.study.chunk"
 TASK_STUDY_AGGREGATE = "roadload.study.aggregate"
+TASK_SCHEDULE = "roadload.schedule.run"
 
 TASK_ROUTES: dict[str, dict[str, str]] = {"roadload.*": {"queue": QUEUE}}
 """Routes shared by the producer and the worker app, so both agree on the queue."""

@@ -198,6 +198,29 @@ NUL_CASES: list[Case] = [
         },
     ),
     Case(
+        "NUL in a schedule event's road",
+        "POST",
+        "/schedules",
+        422,
+        NUL_RULE,
+        json_body={
+            "campaign_id": 1,
+            "events": [{"name": "e", "road": "C\u0000", "speed_kmh": 50.0}],
+        },
+    ),
+    Case(
+        "NUL in a schedule's weights",
+        "POST",
+        "/schedules",
+        422,
+        NUL_RULE,
+        json_body={
+            "campaign_id": 1,
+            "weights": {"x\u0000": 1.0},
+            "events": [{"name": "e", "road": "C", "speed_kmh": 50.0}],
+        },
+    ),
+    Case(
         "NUL in a version reason",
         "POST",
         "/regions/{region}/versions",
@@ -627,6 +650,60 @@ CASES: list[Case] = [
         raw=b"",
         content_type="text/csv",
         query={"reason": "import", "format": "csv"},
+    ),
+    # -- proving-ground schedules: no file is read, the body is strict ---------------------------
+    Case(
+        "a schedule road naming a server file",
+        "POST",
+        "/schedules",
+        422,
+        "reads no file",
+        json_body={
+            "campaign_id": 2**31 - 1,
+            "events": [{"name": "e", "road": "../../etc/passwd", "speed_kmh": 50.0}],
+        },
+    ),
+    Case(
+        "a schedule event's speed as text",
+        "POST",
+        "/schedules",
+        422,
+        "speed_kmh",
+        json_body={"campaign_id": 1, "events": [{"name": "e", "road": "C", "speed_kmh": "50"}]},
+    ),
+    Case(
+        "a schedule event with an unknown member",
+        "POST",
+        "/schedules",
+        422,
+        "path",
+        json_body={
+            "campaign_id": 1,
+            "events": [{"name": "e", "road": "C", "speed_kmh": 50.0, "path": "/tmp/x.csv"}],
+        },
+    ),
+    Case(
+        "a schedule of 51 events",
+        "POST",
+        "/schedules",
+        422,
+        "events",
+        json_body={
+            "campaign_id": 1,
+            "events": [{"name": f"e{i}", "road": "C", "speed_kmh": 50.0} for i in range(51)],
+        },
+    ),
+    Case(
+        "a schedule's quantile of 1",
+        "POST",
+        "/schedules",
+        422,
+        "quantile",
+        json_body={
+            "campaign_id": 1,
+            "quantile": 1.0,
+            "events": [{"name": "e", "road": "C", "speed_kmh": 50.0}],
+        },
     ),
     *NUL_CASES,
 ]

@@ -8,6 +8,7 @@ import * as estimations from "./views/estimations.js";
 import * as help from "./views/help.js";
 import * as measurements from "./views/measurements.js";
 import * as regions from "./views/regions.js";
+import * as schedules from "./views/schedules.js";
 import * as studies from "./views/studies.js";
 import * as vehicles from "./views/vehicles.js";
 
@@ -19,6 +20,8 @@ const whoami = document.getElementById("whoami");
 const ROUTES = [
   [/^#\/campaigns\/new$/, campaigns.renderForm, "campaigns"],
   [/^#\/campaigns\/(\d+)$/, campaigns.renderDetail, "campaigns"],
+  [/^#\/campaigns\/(\d+)\/schedule$/, schedules.renderForm, "campaigns"],
+  [/^#\/schedules\/(\d+)$/, schedules.renderDetail, "campaigns"],
   [/^#\/campaigns$/, campaigns.renderList, "campaigns"],
   [/^#\/studies\/new$/, studies.renderForm, "studies"],
   [/^#\/studies\/(\d+)$/, studies.renderDetail, "studies"],

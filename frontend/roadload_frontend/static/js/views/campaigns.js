@@ -597,6 +597,7 @@ async function renderResults(el, ctx, c) {
         ? download(`${API}/campaigns/${c.id}/result.json.customers.bin`, "Customer arrays (binary, beside the JSON)", `${stem}.json.customers.bin`)
         : null,
     ),
+    ctx.canWrite ? h("p", {}, h("a", { class: "button", href: `#/campaigns/${c.id}/schedule` }, "Derive a schedule")) : null,
     damageDefinition(doc.settings.basquin_beta, criteria.map((cr) => `${damageUnit(cr, doc.settings.basquin_beta)} for ${cr}`).join(", ")),
     table(
       `Population pseudo-damage quantiles (β = ${doc.settings.basquin_beta}, at ${km(doc.settings.mileage_km)} km)`,
