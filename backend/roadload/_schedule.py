@@ -37,7 +37,7 @@ import dataclasses
 import hashlib
 import json
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Final, Literal
@@ -405,6 +405,7 @@ def plan_schedule(
     directory: Path | None = None,
     roads: Mapping[str, EventRoad] | None = None,
     provenance: Mapping[str, Any] | None = None,
+    progress: Callable[[float], None] | None = None,
 ) -> ScheduleResult:
     """Find the whole laps of ``events`` that reproduce a campaign's damage target.
 
@@ -430,6 +431,10 @@ def plan_schedule(
         read or generated from their specs.
     provenance : mapping, optional
         Added to schedule.json's ``campaign`` (e.g. the result file's name and SHA-256).
+    progress : callable, optional
+        Called with the fraction done (0 to 1) after the target and after each event's
+        simulation (the bulk of the time), and with 1 when solved; an exception it raises
+        (a cancellation) stops the planning and propagates.
 
     Returns
     -------
@@ -514,6 +519,10 @@ def plan_schedule(
                     f"the target's {c} damage at beta={b:g} is zero: there is nothing to match"
                 )
     target_spectra = {c: result.customer_spectrum(spectrum_customers[c], c) for c in criteria}
+    # Steps: the target, one per event, the solve (the events' simulations dominate).
+    steps = len(events) + 2
+    if progress is not None:
+        progress(1 / steps)
 
     # -- events -----------------------------------------------------------------------------
     bins = [result.spectrum_bins[c] for c in criteria]
@@ -528,6 +537,8 @@ def plan_schedule(
             road = event_road(spec, settings, directory)
         road = _on_campaign_step(road, settings.spatial_step_m)
         laps.append(event_lap(spec, road, result.vehicle, criteria, beta, bins))
+        if progress is not None:
+            progress((1 + len(laps)) / steps)
     per_lap = np.stack([np.stack([ev.damage_at(b) for b in betas]) for ev in laps])
     if not np.any(per_lap > 0.0):
         raise ScheduleError(
@@ -549,6 +560,8 @@ def plan_schedule(
     w_flat = np.tile([w[c] for c in criteria], len(betas))
     continuous = solve_repetitions(t_flat, a_flat, w_flat)
     whole = whole_laps(continuous, t_flat, a_flat, w_flat)
+    if progress is not None:
+        progress(1.0)
 
     campaign_settings = settings.to_dict()
     campaign = {

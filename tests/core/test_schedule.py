@@ -309,3 +309,22 @@ def test_pre_read_roads_are_used_by_name(result):
     assert doc["events"][0]["road"] == "upload-123.csv"
     with pytest.raises(ScheduleError, match="'ghost', which names no event"):
         plan_schedule(result, [ISO_EVENTS[2]], roads={"ghost": road})
+
+
+def test_progress_rises_to_one_and_an_exception_from_it_stops_the_planning(result):
+    events = ISO_EVENTS
+    seen = []
+    plan_schedule(result, events, progress=seen.append)
+    # The target, one step per event, the solve.
+    assert len(seen) == len(events) + 2
+    assert seen == sorted(seen) and seen[0] > 0 and seen[-1] == 1.0
+
+    class Stop(Exception):
+        pass
+
+    def stop_after_the_first_event(fraction):
+        if fraction > seen[0]:
+            raise Stop
+
+    with pytest.raises(Stop):
+        plan_schedule(result, events, progress=stop_after_the_first_event)

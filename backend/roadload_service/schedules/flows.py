@@ -2,11 +2,11 @@
 
 The job protocol is `roadload_service.jobs`': the attempt is counted in a step of its own
 (`start`), the inputs are read afterwards (a failing read is recorded and fails the schedule at
-the attempt limit), one `Reporter` beats from a thread while `roadload.plan_schedule` runs (it
-has no callbacks of its own), and schedule.json is written durably before
-`roadload_service.jobs.flow.finish` commits its path with the job's success. A schedule the
-core refuses (`roadload.ScheduleError`, `roadload.EventError`) fails at once with the core's
-one-line message: another attempt would give the same answer.
+the attempt limit), one `Reporter` beats from a thread while `roadload.plan_schedule` runs and
+takes its progress after every event (a cancel is noticed there), and schedule.json is written
+durably before `roadload_service.jobs.flow.finish` commits its path with the job's success. A
+schedule the core refuses (`roadload.ScheduleError`, `roadload.EventError`) fails at once with
+the core's one-line message: another attempt would give the same answer.
 """
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ from roadload_service.jobs import service as jobs
 from roadload_service.jobs.files import write_durably
 from roadload_service.jobs.flow import finish
 from roadload_service.jobs.models import JobUnit
-from roadload_service.jobs.reporter import Reporter, beat_interval
+from roadload_service.jobs.reporter import Cancelled, Reporter, beat_interval
 from roadload_service.jobs.units import (
     DEFAULT_STALE_AFTER_S,
     Attempt,
@@ -237,8 +237,13 @@ def run_schedule(
                 weights=inputs.weights,
                 roads=inputs.roads,
                 provenance={"campaign_id": inputs.campaign_id, "schedule_id": schedule_id},
+                # The fraction as the job's progress, and a cancel noticed between events.
+                progress=lambda fraction: reporter.check(fraction, "schedule"),
             )
             doc: dict[str, Any] = planned.to_dict()
+    except Cancelled:
+        run_transaction(session_factory, lambda s: jobs.mark_cancelled(s, attempt.job_id))
+        return
     except (ScheduleError, EventError, ValueError) as exc:
         # Deterministic (a road too short, a quantity no event damages): another attempt
         # cannot help, so the job fails now with the core's reason.

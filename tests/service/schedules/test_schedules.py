@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import time
 from collections.abc import Callable
 from datetime import UTC, datetime
 from pathlib import Path
@@ -19,6 +20,7 @@ from roadload_service.campaigns.models import Campaign
 from roadload_service.datasets.models import Region
 from roadload_service.estimations.models import Estimation
 from roadload_service.jobs.models import Job
+from roadload_service.schedules import flows
 from roadload_service.schedules.models import Schedule
 from roadload_service.schedules.storage import schedule_relpath
 from roadload_service.settings import Settings
@@ -321,6 +323,38 @@ def test_results_and_plot_are_409_until_done_then_cancel_and_delete(
     assert_problem(client.get(url, headers=engineer.headers), 404)
     with app.state.sessionmaker() as session:
         assert session.get(Job, made["job_id"]) is None
+
+
+def test_a_cancel_while_running_stops_between_events_and_stores_nothing(
+    client: StrictClient,
+    engineer: Actor,
+    run_inline: Callable[[int], None],
+    settings: Settings,
+    campaign: Succeeded,
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    made = create(client, engineer, campaign.id)
+    url = f"{SCHEDULES}/{made['id']}"
+    real = flows.plan_schedule
+    seen: list[float] = []
+
+    def planning(*args: Any, progress: Callable[[float], None], **kwargs: Any) -> Any:
+        def watched(fraction: float) -> None:
+            seen.append(fraction)
+            if len(seen) == 2:  # the first event simulated: the engineer cancels now
+                asked = client.post(f"{url}/cancel", headers=engineer.headers)
+                assert asked.status_code == 200, asked.text
+                time.sleep(0.6)  # past the reporter's half-second between cancel reads
+            progress(fraction)
+
+        return real(*args, progress=watched, **kwargs)
+
+    monkeypatch.setattr(flows, "plan_schedule", planning)
+    run_inline(made["id"])
+    got = client.get(url, headers=engineer.headers).json()
+    assert got["status"] == "cancelled", got
+    assert len(seen) == 2 and seen[0] < seen[1] < 1.0  # stopped after the first event
+    assert not (settings.data_dir / schedule_relpath(made["id"])).exists()
 
 
 def test_deleting_a_finished_schedule_removes_its_file(
