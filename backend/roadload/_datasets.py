@@ -11,7 +11,7 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import InitVar, dataclass, field
 from functools import cache
 from importlib import resources
 from typing import Any
@@ -110,8 +110,10 @@ class RegionDataset:
     survey_rows: npt.NDArray[np.float64] | None = None
     source: str = ""
     extra: Mapping[str, Any] = field(default_factory=dict)
+    # Plausibility of S0 (`_check_s0`) is asked of new data only: see `from_dict`'s ``stored``.
+    check_plausibility: InitVar[bool] = True
 
-    def __post_init__(self) -> None:
+    def __post_init__(self, check_plausibility: bool) -> None:
         missing = [r for r in ROAD_TYPES if r not in self.road_types]
         if missing:
             raise DatasetError(f"region {self.name}: road types missing: {', '.join(missing)}")
@@ -129,7 +131,8 @@ class RegionDataset:
             wrong = [k for k in ("S0_std", "theta_std", "speed_std") if values[k] < 0]
             if wrong:
                 raise DatasetError(f"{where}: {', '.join(wrong)} must be >= 0")
-            _check_s0(where, st.s0_mean, st.s0_std)
+            if check_plausibility:
+                _check_s0(where, st.s0_mean, st.s0_std)
         unknown = [r for r in self.usage_percent if r not in ROAD_TYPES]
         if unknown:
             raise DatasetError(
@@ -198,8 +201,16 @@ class RegionDataset:
         return out
 
     @classmethod
-    def from_dict(cls, name: str, data: Mapping[str, Any], *, source: str = "") -> RegionDataset:
+    def from_dict(
+        cls, name: str, data: Mapping[str, Any], *, source: str = "", stored: bool = False
+    ) -> RegionDataset:
         """Build a dataset from the reference_campaign.json layout of one region.
+
+        ``stored=True`` reads data that was accepted before (a dataset version, the dataset
+        inside a result): it skips the plausibility bounds of S0 (`S0_MEAN_BOUNDS_M3`,
+        `S0_STD_MAX_RATIO`), which are a guard on new input and may be newer than the data,
+        so that a result or version of an earlier release still loads. Every check the
+        simulation needs (keys, finite and positive values, the usage table) still applies.
 
         Raises
         ------
@@ -245,6 +256,7 @@ class RegionDataset:
             surveyed_customers=surveyed,
             survey_rows=survey,
             source=source,
+            check_plausibility=not stored,
         )
 
 

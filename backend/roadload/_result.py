@@ -1057,7 +1057,7 @@ class CampaignResult:
                 settings=settings,
                 vehicle=Vehicle.from_dict(doc["vehicle"]),
                 vehicle_overrides=dict(doc.get("vehicle_overrides", {})),
-                dataset=RegionDataset.from_dict(str(doc["region"]), doc["dataset"]),
+                dataset=RegionDataset.from_dict(str(doc["region"]), doc["dataset"], stored=True),
                 simulations=block,
                 population=population,
                 customers=customers,

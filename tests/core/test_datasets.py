@@ -161,6 +161,28 @@ def test_s0_std_above_three_means_is_refused() -> None:
         assert message.endswith("is more than 3 × S0_mean 0.00011438 m³ (114.38·10⁻⁶ m³)")
 
 
+def test_stored_data_is_read_without_the_plausibility_bounds(tmp_path: Path) -> None:
+    # A version or result accepted before the bounds existed: the guard is on new input, so
+    # stored data outside it still loads (and simulates: S0 > 0 and finite is all it needs).
+    wide = _with_s0(114.38e-6, std=4.0 * 114.38e-6)
+    with pytest.raises(DatasetError, match="is more than 3"):
+        RegionDataset.from_dict("A", wide)
+    stored = RegionDataset.from_dict("A", wide, stored=True)
+    assert stored.road_types["city"].s0_std == 4.0 * 114.38e-6
+    # The checks the simulation needs still hold for stored data.
+    broken = _with_s0(-1e-4)
+    with pytest.raises(DatasetError, match="must be positive"):
+        RegionDataset.from_dict("A", broken, stored=True)
+    # A result embedding such a dataset loads.
+    from roadload import DEFAULT_VEHICLE, CampaignResult, CampaignSettings, run_campaign
+
+    settings = CampaignSettings(simulations_per_situation=2, profile_length_km=0.2)
+    result = run_campaign(stored, DEFAULT_VEHICLE, settings, 3)
+    result.save(tmp_path / "result.json")
+    again = CampaignResult.load(tmp_path / "result.json")
+    assert again.dataset.road_types["city"].s0_std == 4.0 * 114.38e-6
+
+
 def test_reference_regions_pass_the_s0_checks() -> None:
     # The paper's tables, well inside: every S0 mean in classes A to D, and the widest
     # spread (region B off-road, std 1.29 × mean) far from the limit of 3.

@@ -299,7 +299,8 @@ def load_version(version: DatasetVersion, data_dir: Path) -> RegionDataset:
         doc["survey_rows"] = rows
     name = version.region.name
     source = version.source or f"roadload dataset {name} version {version.number}"
-    return RegionDataset.from_dict(name, doc, source=source)
+    # Stored: accepted when it was created, so a bound added since does not lock it out.
+    return RegionDataset.from_dict(name, doc, source=source, stored=True)
 
 
 def diff_versions(old: DatasetVersion, new: DatasetVersion) -> list[FieldChange]:
