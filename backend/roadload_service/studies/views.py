@@ -9,9 +9,10 @@ before the submission takes a token of the user's bucket.
 from __future__ import annotations
 
 import os
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Query, Response
+from fastapi.responses import FileResponse
 from sqlalchemy.orm import Session
 
 from roadload_service.api.deps import OwnerFilter, SessionDep, SettingsDep
@@ -166,6 +167,45 @@ def get_variant_results(
         study = service.get_study(session, study_id)
         path = service.variant_path(session, settings, study, index)
     return Response(path.read_bytes(), media_type="application/json")
+
+
+VariantSidecar = Literal["result.json.customers.bin", "result.json.spectra.bin"]
+
+
+@router.get(
+    "/{study_id}/variants/{index}/{sidecar}",
+    summary="A variant result's binary sidecar: its per-customer arrays (above 100 000 "
+    "customers) or its range spectra; 404 when the result has no such file.",
+    response_class=FileResponse,
+    responses={200: {"content": {"application/octet-stream": {}}}},
+)
+def get_variant_sidecar(
+    study_id: int,
+    index: int,
+    sidecar: VariantSidecar,
+    principal: Reader,
+    session: SessionDep,
+    settings: SettingsDep,
+) -> FileResponse:
+    """Stream the sidecar as stored, to be saved beside the variant's result.json.
+
+    result.json names its sidecars (``customer_arrays``, ``spectra``) with their sizes and
+    SHA-256; `roadload.CampaignResult.load` reads the files together, and ``roadload
+    schedule`` needs the spectra.
+    """
+    with _service_errors():
+        study = service.get_study(session, study_id)
+        path = service.variant_path(session, settings, study, index).with_name(sidecar)
+        if not path.is_file():
+            raise service.StudyNotFoundError(
+                f"study {study_id}: the result of variant {index} has no {sidecar}"
+                + (" (its customers are inline in result.json)" if "customers" in sidecar else "")
+            )
+    return FileResponse(
+        path,
+        media_type="application/octet-stream",
+        filename=f"study{study_id}_variant{index}_{sidecar}",
+    )
 
 
 def _criterion(doc: dict[str, Any], criterion: str | None) -> str:

@@ -134,6 +134,7 @@ ROLE_TABLE: dict[str, int] = {
     f"POST {V1}/studies/{{study_id}}/cancel": ENGINEER,
     f"GET {V1}/studies/{{study_id}}/results": VIEWER,
     f"GET {V1}/studies/{{study_id}}/variants/{{index}}/results": VIEWER,
+    f"GET {V1}/studies/{{study_id}}/variants/{{index}}/{{sidecar}}": VIEWER,
     f"GET {V1}/studies/{{study_id}}/plots/tornado": VIEWER,
     f"GET {V1}/studies/{{study_id}}/plots/quantile": VIEWER,
     # Proving-ground schedules (issue 14: roadload_service.schedules.views).

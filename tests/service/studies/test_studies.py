@@ -8,6 +8,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 from fastapi import FastAPI
 from sqlalchemy import func, select
@@ -121,6 +122,24 @@ def test_create_run_and_results_equal_the_core(
     assert_problem(
         client.get(f"{STUDIES}/{sid}/variants/3/results", headers=engineer.headers), 404, "variant"
     )
+    # A variant's spectra download beside its result.json, and the pair loads with them.
+    base = f"{STUDIES}/{sid}/variants/1"
+    (tmp_path / "download").mkdir()
+    got = client.get(f"{base}/results", headers=engineer.headers)
+    (tmp_path / "download" / "result.json").write_bytes(got.content)
+    blob = client.get(f"{base}/result.json.spectra.bin", headers=engineer.headers)
+    assert blob.status_code == 200 and blob.headers["content-type"] == "application/octet-stream"
+    (tmp_path / "download" / "result.json.spectra.bin").write_bytes(blob.content)
+    loaded = roadload.CampaignResult.load(tmp_path / "download" / "result.json", verify=True)
+    assert loaded.has_spectra
+    np.testing.assert_array_equal(
+        loaded.profile_spectra(loaded.settings.criteria[0]),
+        expected.results[1].profile_spectra(loaded.settings.criteria[0]),
+    )
+    assert_problem(
+        client.get(f"{base}/result.json.customers.bin", headers=engineer.headers), 404, "inline"
+    )
+    assert client.get(f"{base}/result.json.other", headers=engineer.headers).status_code == 422
 
 
 def test_the_study_with_a_reference_reports_the_life_ratio_to_it(
