@@ -162,19 +162,13 @@ def delete_campaign(session: Session, settings: Settings, campaign_id: int) -> N
         another user's comparison uses it (`references.deletion_refusal` names them).
     """
     campaign = get_campaign(session, campaign_id)
-    job = session.get(Job, campaign.job_id) if campaign.job_id is not None else None
-    if job is not None and job.status in jobs.ACTIVE:
-        raise CampaignStateError(
-            f"campaign {campaign_id} is {job.status}; cancel it before deleting it"
-        )
-    refusal = references.deletion_refusal(session, campaign)
-    if refusal is not None:
-        raise CampaignStateError(refusal)
-    session.delete(campaign)
-    session.flush()
-    if job is not None:
-        session.delete(job)
-    session.commit()
+    jobs.delete_subject(
+        session,
+        campaign,
+        f"campaign {campaign_id}",
+        CampaignStateError,
+        refusal=references.deletion_refusal(session, campaign),
+    )
     # Files last: a failed commit must not leave a row whose files are gone.
     directory = settings.data_dir / campaign_dir(campaign_id)
     shutil.rmtree(directory, ignore_errors=True)

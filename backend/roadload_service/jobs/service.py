@@ -157,6 +157,48 @@ def cancel(session: Session, job_id: int | None, what: str, error: type[JobState
     return job
 
 
+def delete_subject(
+    session: Session,
+    subject: Any,
+    what: str,
+    error: type[JobStateError],
+    *,
+    refusal: str | None = None,
+) -> None:
+    """Delete a finished job's subject row (a campaign, a study...) and its job, and commit.
+
+    The caller removes the subject's files afterwards: a failed commit must not leave a row
+    whose files are gone.
+
+    Parameters
+    ----------
+    subject : row
+        The subject, with its ``job_id``; its own foreign keys decide what goes with it.
+    what : str
+        The subject in words, e.g. ``"study 4"``.
+    error : type
+        The kind's `JobStateError` subclass.
+    refusal : str, optional
+        A reason of the kind's own to refuse (e.g. another user's comparison uses it).
+
+    Raises
+    ------
+    JobStateError
+        As ``error``: the job is queued or running (its workers would write into a subject
+        that is gone), or ``refusal`` was given.
+    """
+    job = session.get(Job, subject.job_id) if subject.job_id is not None else None
+    if job is not None and job.status in ACTIVE:
+        raise error(f"{what} is {job.status}; cancel it before deleting it")
+    if refusal is not None:
+        raise error(refusal)
+    session.delete(subject)
+    session.flush()
+    if job is not None:
+        session.delete(job)
+    session.commit()
+
+
 def mark_failed_of(session: Session, model: Any, row_id: int, error: str) -> bool:
     """Fail the job of row ``row_id`` of ``model`` with ``error`` (no-op if it has finished).
 

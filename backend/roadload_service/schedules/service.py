@@ -435,16 +435,7 @@ def delete_schedule(session: Session, settings: Settings, schedule_id: int) -> N
         It is queued or running: its worker would write into a schedule that is gone.
     """
     schedule = get_schedule(session, schedule_id)
-    job = session.get(Job, schedule.job_id) if schedule.job_id is not None else None
-    if job is not None and job.status in jobs.ACTIVE:
-        raise ScheduleStateError(
-            f"schedule {schedule_id} is {job.status}; cancel it before deleting it"
-        )
-    session.delete(schedule)
-    session.flush()
-    if job is not None:
-        session.delete(job)
-    session.commit()
+    jobs.delete_subject(session, schedule, f"schedule {schedule_id}", ScheduleStateError)
     # Files last: a failed commit must not leave a row whose file is gone.
     shutil.rmtree(settings.data_dir / schedule_dir(schedule_id), ignore_errors=True)
 

@@ -372,14 +372,7 @@ def delete_study(session: Session, settings: Settings, study_id: int) -> None:
         It is queued or running: its workers would write into a study that is gone.
     """
     study = get_study(session, study_id)
-    job = session.get(Job, study.job_id) if study.job_id is not None else None
-    if job is not None and job.status in jobs.ACTIVE:
-        raise StudyStateError(f"study {study_id} is {job.status}; cancel it before deleting it")
-    session.delete(study)
-    session.flush()
-    if job is not None:
-        session.delete(job)
-    session.commit()
+    jobs.delete_subject(session, study, f"study {study_id}", StudyStateError)
     # Files last: a failed commit must not leave a row whose files are gone.
     shutil.rmtree(settings.data_dir / study_dir(study_id), ignore_errors=True)
 
