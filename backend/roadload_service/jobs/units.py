@@ -33,7 +33,7 @@ from sqlalchemy.orm import Session
 from roadload_service.db import run_transaction, utcnow
 from roadload_service.jobs import service as jobs
 from roadload_service.jobs.liveness import UnitState, is_stale
-from roadload_service.jobs.models import Job, UnitMixin
+from roadload_service.jobs.models import Job, JobUnit, UnitMixin
 from roadload_service.jobs.queue import send_task
 from roadload_service.metrics import attempt as count_attempt
 from roadload_service.settings import Settings
@@ -265,6 +265,54 @@ def start_attempt(
     if attempt is not None:
         count_attempt(kind, unit_name)
     return attempt
+
+
+def start_subject_unit(
+    sessions: Sessions,
+    subject: Any,
+    subject_id: int,
+    *,
+    delivery_id: str | None,
+    stale_after_s: float,
+    noun: str,
+    kind: str,
+    unit_name: str,
+) -> Attempt | None:
+    """`start_attempt` for a kind of one named unit per job (an estimation, a schedule).
+
+    Finds the `JobUnit` named ``unit_name`` of the job of ``subject`` row ``subject_id`` (its
+    table has a ``job_id``); None, with a warning, when the subject is gone (deleted while its
+    message waited).
+
+    Parameters
+    ----------
+    subject : type
+        The subject table, e.g. ``Schedule``.
+    noun : str
+        The kind in words (``"schedule"``), for the log and the attempt's error.
+    kind, unit_name : str
+        As for `start_attempt`.
+    """
+    with sessions() as session:
+        found = session.execute(
+            select(JobUnit.job_id, JobUnit.id)
+            .join(subject, subject.job_id == JobUnit.job_id)
+            .where(subject.id == subject_id, JobUnit.name == unit_name)
+        ).one_or_none()
+    if found is None:
+        log.warning("%s %s does not exist; task dropped", noun, subject_id)
+        return None
+    return start_attempt(
+        sessions,
+        JobUnit,
+        int(found[0]),
+        int(found[1]),
+        delivery_id=delivery_id,
+        stale_after_s=stale_after_s,
+        what=f"the {noun}",
+        kind=kind,
+        unit_name=unit_name,
+    )
 
 
 def attempt_failed(sessions: Sessions, model: UnitModel, attempt: Attempt, error: str) -> bool:

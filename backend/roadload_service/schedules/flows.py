@@ -16,7 +16,7 @@ import logging
 from dataclasses import dataclass
 from typing import Any, Literal, cast
 
-from sqlalchemy import select, update
+from sqlalchemy import update
 from sqlalchemy.orm import Session, sessionmaker
 
 from roadload import (
@@ -43,7 +43,7 @@ from roadload_service.jobs.units import (
     DEFAULT_STALE_AFTER_S,
     Attempt,
     attempt_failed,
-    start_attempt,
+    start_subject_unit,
 )
 from roadload_service.metrics import timed_unit
 from roadload_service.schedules.models import Schedule
@@ -75,29 +75,19 @@ def start(
     delivery_id: str | None,
     stale_after_s: float,
 ) -> Attempt | None:
-    """Count an attempt of the schedule (`roadload_service.jobs.units.start_attempt`).
+    """Count an attempt of the schedule (`roadload_service.jobs.units.start_subject_unit`).
 
     None when there is nothing to do: the schedule or its job is gone or finished, another
     message's attempt is alive (a duplicate), the job was cancelled (then it is marked so) or
     its attempts are used up (then it fails).
     """
-    with session_factory() as session:
-        found = session.execute(
-            select(JobUnit.job_id, JobUnit.id)
-            .join(Schedule, Schedule.job_id == JobUnit.job_id)
-            .where(Schedule.id == schedule_id, JobUnit.name == UNIT)
-        ).one_or_none()
-    if found is None:
-        log.warning("schedule %s does not exist; task dropped", schedule_id)
-        return None
-    return start_attempt(
+    return start_subject_unit(
         session_factory,
-        JobUnit,
-        int(found[0]),
-        int(found[1]),
+        Schedule,
+        schedule_id,
         delivery_id=delivery_id,
         stale_after_s=stale_after_s,
-        what="the schedule",
+        noun="schedule",
         kind=KIND.name,
         unit_name=UNIT,
     )

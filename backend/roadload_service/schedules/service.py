@@ -412,7 +412,7 @@ def get_schedule(session: Session, schedule_id: int) -> Schedule:
 
 
 def cancel_schedule(session: Session, settings: Settings, schedule_id: int) -> Schedule:
-    """Ask a schedule to stop (noticed when its result would be stored).
+    """Ask a schedule to stop (noticed after the event being simulated).
 
     Raises
     ------
