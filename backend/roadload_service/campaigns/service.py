@@ -101,12 +101,23 @@ def default_chunk_size(n: int) -> int:
 
 
 # -- creation -----------------------------------------------------------------------------------
-def _resolve_version(
+def resolve_version(
     session: Session,
     region: str | None,
     region_id: int | None,
     dataset_version_id: int | None,
 ) -> DatasetVersion:
+    """Return the dataset version a job names: by id, else its region's latest (by id or name).
+
+    Shared by every kind that runs on a region's data (campaigns, studies).
+
+    Raises
+    ------
+    CampaignNotFoundError
+        No such version or region.
+    CampaignInputError
+        The version belongs to another region than the one named, or nothing is named.
+    """
     if dataset_version_id is not None:
         version = session.get(DatasetVersion, dataset_version_id)
         if version is None:
@@ -202,7 +213,7 @@ def create_campaign(
     CampaignNotFoundError
         The region, version, vehicle or parent does not exist.
     """
-    version = _resolve_version(session, region, region_id, dataset_version_id)
+    version = resolve_version(session, region, region_id, dataset_version_id)
     base = _base_vehicle(session, vehicle_id, owner_id)
     if parent_campaign_id is not None and session.get(Campaign, parent_campaign_id) is None:
         raise CampaignNotFoundError(f"no campaign {parent_campaign_id}")

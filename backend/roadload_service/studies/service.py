@@ -34,7 +34,7 @@ from roadload import N_SITUATIONS, CampaignSettings, StudyPlan, factor_from_dict
 from roadload import Vehicle as CoreVehicle
 from roadload_service.audit.service import record
 from roadload_service.campaigns.models import Campaign
-from roadload_service.campaigns.service import _resolve_version, default_chunk_size
+from roadload_service.campaigns.service import default_chunk_size, resolve_version
 from roadload_service.campaigns.status import population_weight
 from roadload_service.datasets.models import DatasetVersion, Region
 from roadload_service.datasets.service import load_version
@@ -216,7 +216,7 @@ def prepare_study(
     StudyNotFoundError
         The region, version, vehicle or reference campaign does not exist.
     """
-    version = _resolve_version(session, region, region_id, dataset_version_id)
+    version = resolve_version(session, region, region_id, dataset_version_id)
     base = core_vehicle(
         session, vehicle_id, owner_id, missing=StudyNotFoundError, invalid=StudyInputError
     )
