@@ -13,7 +13,8 @@ Vehicle
     `QuarterCar`, `Vehicle`, `DEFAULT_VEHICLE`, `discretize`, `simulate`, `simulate_discrete`
 Damage
     `pseudo_damage`, `rainflow_cycles`, `rainflow_matrix`, `turning_points`, `RainflowCounter`,
-    `simulate_damage` (fused, with `RangeBins` / `RangeSpectrum` range spectra), `OUTPUT_UNITS`
+    `simulate_damage` (fused, with `RangeBins` / `RangeSpectrum` range spectra), `OUTPUT_UNITS`,
+    `customer_range_mean` (`RangeMeanMatrix`: one customer's range × mean matrix, rebuilt)
 Spectral cross-check
     `response_psd`, `spectral_moments`, `SpectralMoments`, `dirlik_damage`,
     `tovo_benasciutti_damage`, `gamma_modulation_factor`, `expected_profile_damage`
@@ -130,6 +131,13 @@ from roadload._rainflow import (
     rainflow_cycles,
     rainflow_matrix,
     turning_points,
+)
+from roadload._range_mean import (
+    MATRIX_MEAN_BINS,
+    MATRIX_RANGE_PER_DECADE,
+    RangeMeanMatrix,
+    customer_range_mean,
+    matrix_range_edges,
 )
 from roadload._result import (
     INLINE_CUSTOMERS_MAX,
@@ -458,4 +466,12 @@ __all__ += [
     "SPECTRUM_QUANTITIES",
     "spectra_damage",
     "spectra_sidecar_name",
+]
+# Range × mean matrices of one customer, rebuilt on demand (docs/spectra.md)
+__all__ += [
+    "MATRIX_MEAN_BINS",
+    "MATRIX_RANGE_PER_DECADE",
+    "RangeMeanMatrix",
+    "customer_range_mean",
+    "matrix_range_edges",
 ]

@@ -8,6 +8,8 @@ client, where plotly's own serialiser would base64-encode numpy arrays.
 
 from __future__ import annotations
 
+import itertools
+import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -15,7 +17,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.special import ndtri
 
-from roadload import OUTPUT_UNITS, SITUATIONS, TABLE_QUANTILES, CampaignResult
+from roadload import OUTPUT_UNITS, SITUATIONS, TABLE_QUANTILES, CampaignResult, RangeMeanMatrix
 
 Figure = dict[str, Any]
 
@@ -634,4 +636,106 @@ def spectra_csv(result: CampaignResult, quantiles: Sequence[float] = SPECTRUM_QU
                 strict=True,
             ):
                 lines.append(head + "," + ",".join(repr(float(v)) for v in row))
+    return "\n".join(lines) + "\n"
+
+
+def _range_rows(edges: npt.NDArray[np.float64]) -> tuple[npt.NDArray[np.float64], list[str]]:
+    """Return range edges a log axis can draw, and each row's label.
+
+    A matrix whose first edge is 0 (the cycles below the spectra's lowest bin) has a first row
+    no log axis reaches: it is drawn one coarse bin deep below its upper edge, and its label
+    says "< x" so that the drawing does not pass for a measured lower bound.
+    """
+    drawn = np.asarray(edges, dtype=np.float64).copy()
+    labels = [f"{engineering(lo)} – {engineering(hi)}" for lo, hi in itertools.pairwise(edges)]
+    if drawn[0] == 0.0:
+        ratio = drawn[2] / drawn[1] if drawn.size > 2 else 10.0 ** (1 / 10)
+        drawn[0] = drawn[1] / ratio
+        labels[0] = f"< {engineering(float(edges[1]))}"
+    return drawn, labels
+
+
+def range_mean_figure(
+    matrix: RangeMeanMatrix,
+    *,
+    quantile: float,
+    mileage_km: float,
+    color: str | None = None,
+) -> Figure:
+    """Return the range × mean rainflow matrix of one customer as a Plotly heatmap.
+
+    x is the cycle mean, y the range on a log axis, both as the matrix's bin edges (bricks);
+    the colour is log10 of the cycles over the target mileage (Plotly has no logarithmic colour
+    scale), its bar ticked at the powers of ten; empty cells are left blank, and the hover
+    gives each cell's bins and cycles. The colour scale runs from a pale to the full campaign
+    colour, so the figure reads as the campaign's beside its other plots. A first range row
+    from 0 (cycles below the spectra's lowest bin) is drawn one bin deep (`_range_rows`).
+    """
+    unit = matrix.unit
+    counts = matrix.counts
+    y_edges, y_labels = _range_rows(matrix.range_edges)
+    means = matrix.mean_edges
+    x_labels = [f"{engineering(lo)} – {engineering(hi)}" for lo, hi in itertools.pairwise(means)]
+    with np.errstate(divide="ignore"):
+        logs = np.where(counts > 0.0, np.log10(np.where(counts > 0.0, counts, 1.0)), np.nan)
+    z = [[None if np.isnan(v) else float(v) for v in row] for row in logs]
+    text = [
+        [
+            f"range {y_labels[i]} {unit}<br>mean {x_labels[j]} {unit}<br>"
+            f"{engineering(float(counts[i, j]))} cycles"
+            for j in range(counts.shape[1])
+        ]
+        for i in range(counts.shape[0])
+    ]
+    filled = logs[np.isfinite(logs)]
+    low = math.floor(float(filled.min())) if filled.size else 0
+    high = math.ceil(float(filled.max())) if filled.size else 1
+    decades = list(range(low, max(high, low + 1) + 1))
+    full = color if color is not None else CAMPAIGN_PALETTE[0]
+    trace = {
+        "type": "heatmap",
+        "name": f"{100 * quantile:g} % customer (#{matrix.customer})",
+        "x": _floats(means),
+        "y": _floats(y_edges),
+        "z": z,
+        "zmin": decades[0],
+        "zmax": decades[-1],
+        "text": text,
+        "hoverinfo": "text",
+        "hoverongaps": False,
+        "colorscale": [[0.0, _translucent(full, 0.12)], [1.0, full]],
+        "colorbar": {
+            "title": {"text": "cycles"},
+            "tickvals": decades,
+            "ticktext": [f"10{str(d).translate(_SUPERSCRIPT)}" for d in decades],
+        },
+    }
+    return {
+        "data": [trace],
+        "layout": {
+            # Two lines: one would be cut in a half-width plot of the dashboard's grid.
+            "title": {
+                "text": f"Range × mean of {matrix.criterion}<br>the {100 * quantile:g} % "
+                f"customer (#{matrix.customer}) at {engineering(mileage_km)} km"
+            },
+            "xaxis": {"title": {"text": f"cycle mean ({unit})"}, **AXIS_STYLE},
+            "yaxis": {"title": {"text": f"rainflow range ({unit})"}, "type": "log", **AXIS_STYLE},
+        },
+    }
+
+
+def range_mean_csv(matrix: RangeMeanMatrix) -> str:
+    """Return a range × mean matrix as CSV, one row per cell (empty ones too), ranges first.
+
+    Columns ``range_low, range_high, mean_low, mean_high, cycles``: the cell's bins in the
+    criterion's unit (a first ``range_low`` of 0 is the row of the cycles below the spectra's
+    lowest bin) and its cycles over the target mileage, every value as Python's repr (the
+    float64 itself).
+    """
+    lines = ["range_low,range_high,mean_low,mean_high,cycles"]
+    r, m = matrix.range_edges, matrix.mean_edges
+    for i in range(matrix.counts.shape[0]):
+        for j in range(matrix.counts.shape[1]):
+            values = (r[i], r[i + 1], m[j], m[j + 1], matrix.counts[i, j])
+            lines.append(",".join(repr(float(v)) for v in values))
     return "\n".join(lines) + "\n"

@@ -27,7 +27,9 @@ from sqlalchemy.orm import Session
 from roadload import (
     SITUATIONS,
     CampaignResult,
+    RangeMeanMatrix,
     ResultError,
+    customer_range_mean,
 )
 from roadload_service.campaigns.models import Campaign
 from roadload_service.campaigns.service import (
@@ -178,6 +180,8 @@ _SUMMARIES: _Cache[FileKey, ResultDocument] = _Cache(64)
 _ARRAYS: _Cache[FileKey, PopulationArrays] = _Cache(8)
 _RESULTS: _Cache[FileKey, CampaignResult] = _Cache(4)
 RANKINGS: _Cache[tuple[FileKey, str], npt.NDArray[np.int64]] = _Cache(8)
+# A range × mean matrix is a few hundred cells: 16 of them are nothing to keep.
+_MATRICES: _Cache[tuple[FileKey, int, str], RangeMeanMatrix] = _Cache(16)
 
 
 def clear_caches() -> None:
@@ -193,6 +197,7 @@ def forget_directory(directory: Path) -> None:
     _ARRAYS.forget(lambda k: not k[0].startswith(prefix))
     _RESULTS.forget(lambda k: not k[0].startswith(prefix))
     RANKINGS.forget(lambda k: not k[0][0].startswith(prefix))
+    _MATRICES.forget(lambda k: not k[0][0].startswith(prefix))
 
 
 def _damaged(path: Path, what: str) -> CampaignStateError:
@@ -273,6 +278,22 @@ def _read_document(path: Path) -> tuple[dict[str, Any], PopulationArrays | None]
     if "customer_arrays" in doc:
         return doc, None
     return doc, _inline_arrays(path, doc)
+
+
+def range_mean(
+    settings: Settings, campaign: Campaign, customer: int, criterion: str
+) -> RangeMeanMatrix:
+    """Return `roadload.customer_range_mean` of a campaign's customer, cached.
+
+    A matrix rebuilds the customer's roads (about a second at 20 km profiles): the heatmap and
+    its CSV, asked one after the other, pay it once. Keyed by the result file's identity, so
+    a matrix never outlives its file.
+    """
+    _, key = file_key(settings, campaign)
+    result = campaign_result(settings, campaign)
+    return _MATRICES.get(
+        (key, customer, criterion), lambda: customer_range_mean(result, customer, criterion)
+    )
 
 
 def file_key(settings: Settings, campaign: Campaign) -> tuple[Path, FileKey]:

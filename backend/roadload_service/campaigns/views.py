@@ -19,7 +19,7 @@ from fastapi.responses import StreamingResponse
 from sqlalchemy.orm import Session
 from starlette.concurrency import run_in_threadpool
 
-from roadload import CampaignResult
+from roadload import CampaignResult, RangeMeanMatrix
 from roadload_service.api.deps import OwnerFilter, SessionDep, SettingsDep
 from roadload_service.api.errors import ProblemError
 from roadload_service.api.text import NulFreeStr
@@ -531,6 +531,87 @@ def get_spectra_csv(
     with _service_errors():
         content = plots.spectra_csv(_with_spectra(session, settings, campaign_id))
     return _attachment(content, f"campaign{campaign_id}_spectra.csv", "text/csv")
+
+
+Quantile = Annotated[
+    float,
+    Query(
+        gt=0.0,
+        lt=1.0,
+        description="Population quantile of the customer, strictly between 0 and 1: the "
+        "virtual customer at that nearest rank of the criterion's damage.",
+    ),
+]
+
+
+def _range_mean(
+    session: Session,
+    settings: Settings,
+    campaign_id: int,
+    criterion: str | None,
+    quantile: float,
+) -> tuple[RangeMeanMatrix, CampaignResult]:
+    """Return the quantile customer's range × mean matrix, and the result it is of.
+
+    The customer's roads are regenerated here, in this worker thread, one profile at a time,
+    so the profile-size rule of the road downloads applies.
+    """
+    campaign = results.get_campaign(session, campaign_id)
+    result = _with_spectra(session, settings, campaign_id)
+    check_profile_size(settings, campaign.settings)
+    name = result_files.check_criterion(result_files.result_document(settings, campaign), criterion)
+    customer = result.quantile_customer(quantile, name)
+    return result_files.range_mean(settings, campaign, customer, name), result
+
+
+@router.get(
+    "/campaigns/{campaign_id}/plots/range-mean",
+    response_model=Figure,
+    summary="Rainflow range × mean matrix of the quantile customer (default 99 %) at the target "
+    "mileage, as a heatmap (colour: log10 of cycles; 409 unless the result has spectra).",
+)
+def plot_range_mean(
+    campaign_id: int,
+    principal: Reader,
+    session: SessionDep,
+    settings: SettingsDep,
+    criterion: Criterion = None,
+    quantile: Quantile = 0.99,
+) -> dict[str, Any]:
+    """Return the Plotly heatmap of `roadload.customer_range_mean`."""
+    with _service_errors():
+        matrix, result = _range_mean(session, settings, campaign_id, criterion, quantile)
+    return plots.range_mean_figure(
+        matrix,
+        quantile=quantile,
+        mileage_km=result.settings.mileage_km,
+        color=plots.campaign_color(campaign_id),
+    )
+
+
+@router.get(
+    "/campaigns/{campaign_id}/range-mean.csv",
+    summary="The quantile customer's range × mean matrix, one row per cell: range_low, "
+    "range_high, mean_low, mean_high, cycles (at the target mileage; 409 unless the result "
+    "has spectra).",
+    response_class=Response,
+    responses={200: {"content": {"text/csv": {}}}},
+)
+def get_range_mean_csv(
+    campaign_id: int,
+    principal: Reader,
+    session: SessionDep,
+    settings: SettingsDep,
+    criterion: Criterion = None,
+    quantile: Quantile = 0.99,
+) -> Response:
+    """Return `plots.range_mean_csv` as an attachment; the customer in a header and the name."""
+    with _service_errors():
+        matrix, _ = _range_mean(session, settings, campaign_id, criterion, quantile)
+    name = f"campaign{campaign_id}_range_mean_{matrix.criterion}_q{quantile:g}.csv"
+    response = _attachment(plots.range_mean_csv(matrix), name, "text/csv")
+    response.headers["X-Roadload-Customer"] = str(matrix.customer)
+    return response
 
 
 @router.get(

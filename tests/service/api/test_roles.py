@@ -114,6 +114,8 @@ ROLE_TABLE: dict[str, int] = {
     f"GET {V1}/campaigns/{{campaign_id}}/result.json.spectra.bin": VIEWER,
     f"GET {V1}/campaigns/{{campaign_id}}/plots/spectra": VIEWER,
     f"GET {V1}/campaigns/{{campaign_id}}/spectra.csv": VIEWER,
+    f"GET {V1}/campaigns/{{campaign_id}}/plots/range-mean": VIEWER,
+    f"GET {V1}/campaigns/{{campaign_id}}/range-mean.csv": VIEWER,
     f"GET {V1}/campaigns/{{campaign_id}}/summary": VIEWER,
     f"GET {V1}/campaigns/{{campaign_id}}/life": VIEWER,
     f"GET {V1}/campaigns/{{campaign_id}}/simulations": VIEWER,

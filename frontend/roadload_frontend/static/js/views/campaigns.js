@@ -616,9 +616,61 @@ async function renderResults(el, ctx, c) {
     await lifeBlock(c, criteria),
     h("div", { class: "grid" }, criteria.map((cr) => plotBlock(`Quantile plot: ${cr}`, `/campaigns/${c.id}/plots/quantile?criterion=${cr}`, `${stem}-quantile-${cr}`))),
     h("div", { class: "grid" }, plotBlock("Damage share per life situation", `/campaigns/${c.id}/plots/contributions`, `${stem}-contributions`), ...criteria.map((cr) => plotBlock(`Convergence: ${cr}`, `/campaigns/${c.id}/plots/convergence?criterion=${cr}`, `${stem}-convergence-${cr}`))),
+    spectraBlock(c, doc, stem),
     drillDown(c, criteria),
     customerPages(c, criteria),
     variant,
+  );
+}
+
+/**
+ * Load spectra (issue 14): per criterion, the range-exceedance spectra of the 50 / 90 / 99 %
+ * customers and the 99 % customer's range × mean matrix, with their CSV. The plots are fetched
+ * when the reader opens them: the matrix is recomputed by the API from the customer's roads,
+ * and a page that is only glanced at should not cost that. A result of an earlier release
+ * holds no spectra; the section then says so and fetches nothing.
+ */
+function spectraBlock(c, doc, stem) {
+  const criteria = doc.settings.criteria;
+  const heading = h("h2", {}, "Load spectra");
+  if (!doc.spectra) {
+    return h("section", { id: "spectra" }, heading, h("p", { class: "muted" }, "This result holds no load spectra: it was computed by an earlier release. Run the campaign again to have them."));
+  }
+  const plots = h("div", { class: "grid" });
+  const details = h(
+    "details",
+    {},
+    h("summary", {}, "Exceedance spectra of the 50, 90 and 99 % customers and the 99 % customer's range × mean matrix, per criterion"),
+    plots,
+  );
+  details.addEventListener("toggle", () => {
+    if (!details.open || plots.childElementCount) return;
+    put(
+      plots,
+      criteria.flatMap((cr) => [
+        plotBlock(`Range exceedance: ${cr}`, `/campaigns/${c.id}/plots/spectra?criterion=${cr}`, `${stem}-spectra-${cr}`),
+        plotBlock(`Range × mean, 99 % customer: ${cr}`, `/campaigns/${c.id}/plots/range-mean?criterion=${cr}&quantile=0.99`, `${stem}-range-mean-${cr}`),
+      ]),
+    );
+  });
+  return h(
+    "section",
+    { id: "spectra" },
+    heading,
+    h(
+      "p",
+      { class: "explain" },
+      `Rainflow cycles over the target mileage (${km(doc.settings.mileage_km)} km) of single virtual customers: those at the 50, 90 and 99 % ranks of each criterion's damage. `,
+      "The exceedance spectrum counts the cycles whose range is at or above each level; the range × mean matrix counts them per range and mean bin (colour: cycles, on a log scale). ",
+      helpLink("damage"),
+    ),
+    h(
+      "div",
+      { class: "actions", role: "group", "aria-label": "Spectra downloads" },
+      download(`${API}/campaigns/${c.id}/spectra.csv`, "Spectra of the 50, 90 and 99 % customers (CSV)", `${stem}-spectra.csv`),
+      criteria.map((cr) => download(`${API}/campaigns/${c.id}/range-mean.csv?criterion=${cr}&quantile=0.99`, `Range × mean, 99 % customer, ${cr} (CSV)`, `${stem}-range-mean-${cr}.csv`)),
+    ),
+    details,
   );
 }
 
