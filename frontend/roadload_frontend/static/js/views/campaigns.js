@@ -802,6 +802,37 @@ function customerPages(c, criteria) {
   );
 }
 
+/**
+ * The draw cells and downloads of one drill-down row whose situation is k > 1 roads (the API's
+ * `roads`): a road selector, and S0, θ and the CSV / OpenCRG links of the chosen road, which
+ * follow the selector (road= of the road routes). Road 0 is chosen as the row opens.
+ */
+function roadChoice(c, s) {
+  const base = `${API}/campaigns/${c.id}/simulations/${s.s}/situations/${s.situation}`;
+  const stem = `road-c${c.id}-s${s.s}-j${s.situation}`;
+  const select = h(
+    "select",
+    { "aria-label": `Road of simulated customer ${s.s}, ${s.road_type}, ${s.payload}` },
+    s.roads.map((r) => h("option", { value: String(r.road) }, String(r.road))),
+  );
+  const s0 = h("span", { class: "road-s0" });
+  const theta = h("span", { class: "road-theta" });
+  const csv = download("", "CSV");
+  const crg = download("", "OpenCRG");
+  const show = () => {
+    const r = s.roads.find((x) => x.road === Number(select.value));
+    s0.textContent = num(r.s0_m3 * 1e6);
+    theta.textContent = num(r.theta);
+    csv.href = `${base}/road.csv?road=${r.road}`;
+    csv.download = `${stem}-r${r.road}.csv`;
+    crg.href = `${base}/road.crg?road=${r.road}`;
+    crg.download = `${stem}-r${r.road}.crg`;
+  };
+  select.addEventListener("change", show);
+  show();
+  return { select, s0, theta, links: h("span", { class: "actions" }, csv, crg) };
+}
+
 function drillDown(c, criteria) {
   const sel = h("select", {}, criteria.map((cr) => h("option", { value: cr }, cr)));
   const countIn = h("input", { type: "number", min: "1", max: "100", value: "10", step: "1" });
@@ -811,10 +842,29 @@ function drillDown(c, criteria) {
     showError(error, null);
     try {
       const list = await get(`/campaigns/${c.id}/simulations`, { criterion: sel.value, limit: countIn.value || 10 });
+      const caption = `The ${list.items.length} most damaging of ${list.total} simulated profiles (${list.criterion})`;
+      // roads_per_situation k > 1: the API lists each item's k roads; k = 1 items have none,
+      // and their table is the one of before.
+      const k = Math.max(1, ...list.items.map((s) => (s.roads ? s.roads.length : 1)));
+      if (k > 1) {
+        put(
+          out,
+          h("p", { class: "explain" }, `In this campaign each life situation's L is ${k} roads of L/${k}, each drawn with its own S0 and θ (the speed is shared): a row's pseudo-damage is the sum over its ${k} roads. Choose a road to see its draws and download it.`),
+          table(
+            caption,
+            ["Simulated customer s", "Life situation", `Road (0…${k - 1})`, "S0 (10⁻⁶ m³)", "θ", "Speed (km/h)", `Pseudo-damage (per L, ${k} roads)`, "Chosen road"],
+            list.items.map((s) => {
+              const road = roadChoice(c, s);
+              return [String(s.s), `${s.road_type}, ${s.payload}`, road.select, road.s0, road.theta, num(s.speed_kmh), sci(s.damage), road.links];
+            }),
+          ),
+        );
+        return;
+      }
       put(
         out,
         table(
-          `The ${list.items.length} most damaging of ${list.total} simulated profiles (${list.criterion})`,
+          caption,
           ["Simulated customer s", "Life situation", "S0 (10⁻⁶ m³)", "θ", "Speed (km/h)", "Pseudo-damage (per L)", "Road"],
           list.items.map((s) => [
             String(s.s),
