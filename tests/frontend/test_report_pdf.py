@@ -1,8 +1,9 @@
 """Reports printed to PDF in Chromium and read back page by page (issue 15, item 3).
 
-A campaign, a comparison and a study are run on the test server; each report is loaded into a
-watched page (no request may leave it: the file is self-contained), saved as a screenshot,
-printed to A4 with ``page.pdf()`` and checked from the PDF itself with poppler's tools:
+A campaign, a comparison, a study and a proving-ground schedule are run on the test server;
+each report is loaded into a watched page (no request may leave it: the file is
+self-contained), saved as a screenshot, printed to A4 with ``page.pdf()`` and checked from
+the PDF itself with poppler's tools:
 
 - page count: at least one page per section (each starts a page) and at least the report's
   printed height over the page height;
@@ -85,9 +86,16 @@ def _started(http: httpx.Client, path: str, body: dict[str, Any]) -> int:
     return int(made.json()["id"])
 
 
+SCHEDULE_EVENTS: list[dict[str, Any]] = [
+    {"name": "smooth", "road": "B:0.5:3", "speed_kmh": 80.0},
+    {"name": "rough", "road": "D:0.5:4", "speed_kmh": 40.0, "payload": "100%", "lap_km": 2.0},
+]
+"""Two generated ISO 8608 roads (explicit seeds) of a schedule derived from the campaign."""
+
+
 @pytest.fixture(scope="module")
 def reports(server: Server) -> dict[str, tuple[str, str]]:
-    """Run two campaigns, compare them, run a study; return (URL, HTML) of each by kind."""
+    """Run two campaigns, compare them, run a study and a schedule; return (URL, HTML) by kind."""
     with server.admin_client() as http:
         a = _started(http, "/api/v1/campaigns", {"region": "A", "name": "report A", **SMALL})
         b = _started(http, "/api/v1/campaigns", {"region": "B", "name": "report B", **SMALL})
@@ -117,11 +125,16 @@ def reports(server: Server) -> dict[str, tuple[str, str]]:
             },
         )
         assert made.status_code == 201, made.text
+        schedule = _started(
+            http, "/api/v1/schedules", {"campaign_id": a, "events": SCHEDULE_EVENTS}
+        )
+        _wait(http, f"/api/v1/schedules/{schedule}", server)
         out = {}
         for kind, url in (
             ("campaign", f"/api/v1/campaigns/{a}/report.html"),
             ("comparison", f"/api/v1/comparisons/{made.json()['id']}/report.html"),
             ("study", f"/api/v1/studies/{study}/report.html"),
+            ("schedule", f"/api/v1/schedules/{schedule}/report.html"),
         ):
             got = http.get(url)
             assert got.status_code == 200, got.text
@@ -168,7 +181,7 @@ def _blank(pgm: Path) -> bool:
     return min(pixels) > 128
 
 
-@pytest.mark.parametrize("kind", ["campaign", "comparison", "study"])
+@pytest.mark.parametrize("kind", ["campaign", "comparison", "study", "schedule"])
 def test_report_prints_whole_figures_and_tables(
     kind: str, reports: dict[str, tuple[str, str]], session: Session, tmp_path: Path
 ) -> None:
@@ -250,4 +263,14 @@ def test_the_result_pages_link_their_reports(
         link = page.get_by_role("link", name="Download report (HTML, prints to PDF)")
         link.wait_for()
         assert link.get_attribute("href") == url
+    # The schedule's page: its report and the zip of the report's tables beside it.
+    url, _ = reports["schedule"]
+    page.goto(f"/#/schedules/{url.split('/')[-2]}")
+    for name, href in (
+        ("Report (HTML)", url),
+        ("Tables (CSV, zip)", url.removesuffix("report.html") + "tables.zip"),
+    ):
+        link = page.get_by_role("link", name=name, exact=True)
+        link.wait_for()
+        assert link.get_attribute("href") == href
     session.check()

@@ -1,9 +1,11 @@
-"""What a report of a campaign, a comparison or a study holds, read from the database and files.
+"""What a report of a campaign, a comparison, a study or a schedule holds.
+
+Its tables and figures are read from the database and the result files.
 
 Every builder raises the owning service's errors (not found, wrong state), which the views map
 to problems; nothing here writes. Figures are the API's own Plotly figures
-(`roadload_service.campaigns.plots`, `roadload_service.studies.plots`) drawn as SVG, so the
-report shows what the dashboard shows.
+(`roadload_service.campaigns.plots`, `roadload_service.studies.plots`,
+`roadload_service.schedules.plots`) drawn as SVG, so the report shows what the dashboard shows.
 """
 
 from __future__ import annotations
@@ -24,6 +26,8 @@ from roadload_service.datasets.models import DatasetVersion
 from roadload_service.reports.document import Cell, Figure, Report, Section, Table, Text
 from roadload_service.reports.document import key_values as _kv
 from roadload_service.reports.svg import figure_svg
+from roadload_service.schedules import plots as schedule_plots
+from roadload_service.schedules import service as schedules
 from roadload_service.settings import Settings
 from roadload_service.studies import plots as study_plots
 from roadload_service.studies import service as studies
@@ -724,5 +728,221 @@ def study_report(session: Session, settings: Settings, study_id: int) -> Report:
                     ),
                 ),
             ),
+        ),
+    )
+
+
+# -- schedule -------------------------------------------------------------------------------------
+SCHEDULE_RATIO = (
+    "Achieved pseudo-damage A_k = Σ_e laps_e · d_e,k of the events' per-lap damage d_e,k, and "
+    "its ratio to the target T_k, per criterion k and Basquin slope β: 1 is a perfect match; a "
+    "ratio above 1 means the test is more severe than the target on that criterion at that "
+    "slope. At the campaign's β both come from exact rainflow; at the other slopes from the "
+    "range spectra (the campaign's bins), so target and events are binned alike."
+)
+
+
+def _slope_blocks(doc: Mapping[str, Any]) -> list[tuple[float, Mapping[str, Any]]]:
+    """Return (β, block) of a schedule: the campaign's β first, then each other slope's.
+
+    A block holds ``from``, ``target``, ``achieved`` and ``ratio`` per criterion. A slope
+    equal to the campaign's β is the same block (the solver matched it once) and is not
+    repeated, as the dashboard's ratio table does.
+    """
+    beta = float(doc["beta"])
+    top = {"from": "exact rainflow", **{k: doc[k] for k in ("target", "achieved", "ratio")}}
+    out: list[tuple[float, Mapping[str, Any]]] = [(beta, top)]
+    out += [(float(k), b) for k, b in doc.get("slopes", {}).items() if float(k) != beta]
+    return out
+
+
+def _target_customer(doc: Mapping[str, Any]) -> str:
+    """Return the target in words: whose damage the schedule reproduces."""
+    q = float(doc["quantile"])
+    customer = doc.get("target_customer")
+    if doc["target_mode"] == "customer" and customer:
+        return (
+            f"virtual customer {customer['index']} (simulated customer "
+            f"{customer['simulated_customer']}): the {q:g} quantile of {customer['quantile_of']}"
+        )
+    return f"each criterion's own {q:g} quantile of the customers' damage (envelope)"
+
+
+def schedule_report(session: Session, settings: Settings, schedule_id: int) -> Report:
+    """Return the report of succeeded schedule ``schedule_id``: laps, ratios, spectra, settings.
+
+    The campaign's settings, vehicle and provenance come from schedule.json (as the schedule
+    was derived); the dataset version from the campaign's row, while it exists.
+
+    Raises
+    ------
+    ScheduleNotFoundError
+        No such schedule.
+    ScheduleStateError
+        It has not succeeded (no schedule.json).
+    """
+    schedule = schedules.get_schedule(session, schedule_id)
+    described = schedules.status_of(session, schedule_id)
+    doc = schedules.schedule_document(session, settings, schedule)
+    criteria = [str(c) for c in doc["criteria"]]
+    source = doc["campaign"]
+    region = str(source["region"])
+    name = f"#{schedule.id} {schedule.name}" if schedule.name else f"#{schedule.id}"
+    campaign = (
+        session.get(Campaign, schedule.campaign_id) if schedule.campaign_id is not None else None
+    )
+    campaign_id = source.get("campaign_id", schedule.campaign_id)
+    if campaign is not None:
+        campaign_label: Cell = comparisons.label(campaign, region)
+        version_rows = _version_rows(session, campaign.dataset_version_id)
+    else:
+        campaign_label = f"#{campaign_id} (deleted)" if campaign_id is not None else "deleted"
+        version_rows = [("region", region), ("dataset version", "unknown: campaign deleted")]
+    summary: list[tuple[str, Cell]] = [
+        ("schedule", name),
+        ("status", described["status"]),
+        ("owner", _user(session, schedule.owner_id)),
+        ("created", _when(schedule.created_at)),
+        ("campaign", campaign_label),
+        *version_rows,
+        ("seed", int(source["seed"])),
+        ("target mode", str(doc["target_mode"])),
+        ("quantile q", float(doc["quantile"])),
+        ("target", _target_customer(doc)),
+        ("Basquin exponent β of the campaign", float(doc["beta"])),
+        ("slopes matched β", ", ".join(f"{b:g}" for b, _ in _slope_blocks(doc))),
+        ("criteria", ", ".join(criteria)),
+        ("weights", _value(doc.get("weights", {}))),
+    ]
+    totals = _kv(
+        "totals",
+        "Totals",
+        [
+            ("test km", float(doc["test_km"])),
+            ("target mileage (km)", float(doc["mileage_km"])),
+            ("equivalence ratio (mileage / test km)", float(doc["equivalence_ratio"])),
+            ("laps", sum(int(e["repetitions"]) for e in doc["events"])),
+        ],
+    )
+    events = Table(
+        "events",
+        "Events and their laps",
+        (
+            "event",
+            "road",
+            "source",
+            "speed (km/h)",
+            "payload",
+            "lap (km)",
+            "laps",
+            "km",
+            "laps (continuous)",
+        ),
+        tuple(
+            (
+                str(e["name"]),
+                str(e["road"]),
+                _value(e.get("source")),
+                float(e["speed_kmh"]),
+                str(e["payload"]),
+                float(e["lap_km"]),
+                int(e["repetitions"]),
+                int(e["repetitions"]) * float(e["lap_km"]),
+                float(e["repetitions_continuous"]),
+            )
+            for e in doc["events"]
+        ),
+        "km = laps × lap km. Laps (continuous): the solver's optimum before it was made whole.",
+    )
+    beta = float(doc["beta"])
+    damage = Table(
+        "lap_damage",
+        f"Pseudo-damage of one lap per event (β = {beta:g})",
+        ("event", *criteria),
+        tuple((str(e["name"]), *(float(e["damage"][c]) for c in criteria)) for e in doc["events"]),
+        f"Unit: each criterion's signal unit to the power {beta:g} (e.g. (m/s²)^{beta:g}); "
+        "relative, as every pseudo-damage.",
+    )
+    ratios = Table(
+        "ratios",
+        "Achieved / target pseudo-damage per criterion and slope",
+        ("criterion", "β", "from", "target", "achieved", "ratio"),
+        tuple(
+            (
+                c,
+                b,
+                str(block.get("from", "")),
+                float(block["target"][c]),
+                float(block["achieved"][c]),
+                float(block["ratio"][c]),
+            )
+            for c in criteria
+            for b, block in _slope_blocks(doc)
+        ),
+        SCHEDULE_RATIO,
+    )
+    target_items: list[Table] = []
+    customer = doc.get("target_customer")
+    if customer:
+        usage = customer.get("usage_percent", {})
+        speeds = customer.get("speed_kmh", {})
+        target_items.append(
+            Table(
+                "target_customer",
+                f"Target customer {customer['index']}: usage and speed per life situation",
+                ("road type", "payload", "usage (% of the mileage)", "speed (km/h)"),
+                tuple(
+                    (s.road_type, s.payload, _value(usage.get(s.key)), _value(speeds.get(s.key)))
+                    for s in SITUATIONS
+                    if s.key in usage or s.key in speeds
+                ),
+                f"Assignment (the customer's position in the population): "
+                f"{float(customer['assignment']):g}.",
+            )
+        )
+    figures = []
+    for criterion in criteria:
+        # One criterion at a time: one log-log panel per figure, each kept whole on a page.
+        single = {**doc, "criteria": [criterion], "spectra": {criterion: doc["spectra"][criterion]}}
+        figures.append(
+            _figure(
+                f"spectra_{criterion}",
+                f"Load spectrum of {criterion}: target and schedule",
+                schedule_plots.spectra_figure(single),
+                "cumulative cycles at or above each range level (log-log, steps); levels "
+                "without a cycle are left out",
+            )
+        )
+    kept = {"settings", "vehicle", "region", "seed"}
+    provenance = _provenance(
+        [
+            ("created", _when(schedule.created_at)),
+            ("started", _when(described["started_at"])),
+            ("finished", _when(described["finished_at"])),
+            ("schedule kind", doc.get("kind")),
+            ("schedule schema version", doc.get("schema_version")),
+        ],
+        {k: v for k, v in source.items() if k not in kept},
+        "provenance",
+    )
+    return Report(
+        title=f"Schedule {name}: proving-ground schedule",
+        subtitle=f"campaign {campaign_label}, region {region}, seed {source['seed']}",
+        filename_stem=f"schedule{schedule.id}_report",
+        generated=_now(),
+        sections=(
+            Section(
+                "Summary",
+                (Text(PSEUDO_DAMAGE), _kv("summary", "Schedule", summary), totals, events),
+            ),
+            Section("Damage match", (ratios, damage, Text(f"Solver: {doc['method']}."))),
+            Section("Figures", tuple(figures)),
+            Section("Target", (*target_items,) or (Text(_target_customer(doc)),)),
+            Section(
+                "Settings",
+                (settings_table([(f"campaign {campaign_id}", source["settings"])], "settings"),),
+            ),
+            Section("Vehicle", (vehicle_table(source["vehicle"], {}, "vehicle"),)),
+            Section("Provenance", (provenance,)),
         ),
     )

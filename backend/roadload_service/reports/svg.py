@@ -2,15 +2,17 @@
 
 plotly.py exports static images only through kaleido (not installed, and a browser process per
 image); plotly.js inlined would make every report ~4.6 MB and draw nothing without scripts.
-This draws the subset of Plotly's figure format that `roadload_service.campaigns.plots` and
-`roadload_service.studies.plots` produce: scatter traces (lines, markers, ``fill: toself``,
-``fill: tonexty``, asymmetric ``error_x``), grouped vertical bars and horizontal bars with
+This draws the subset of Plotly's figure format that `roadload_service.campaigns.plots`,
+`roadload_service.studies.plots` and `roadload_service.schedules.plots` produce: scatter traces
+(lines, markers, ``fill: toself``, ``fill: tonexty``, asymmetric ``error_x``, step lines
+``line.shape: hv`` and ``vh``), grouped vertical bars and horizontal bars with
 ``error_x``; linear, log and categorical axes, ``range``, ``tickmode: array``,
 ``autorange: reversed``; a title and a legend below the plot (it covers no data).
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 import re
 from collections.abc import Mapping, Sequence
@@ -442,6 +444,21 @@ def _path(points: Sequence[tuple[float, float]]) -> str:
     return " ".join(f"{px:.1f},{py:.1f}" for px, py in points)
 
 
+def _steps(points: Sequence[tuple[float, float]], shape: str) -> list[tuple[float, float]]:
+    """Return the vertices of a step line through ``points``, as Plotly draws ``line.shape``.
+
+    ``hv``: from each point horizontally to the next one's x, then vertically to it; ``vh``:
+    vertically first. Any other shape (``linear``, ``spline``…) is drawn straight.
+    """
+    if shape not in ("hv", "vh") or len(points) < 2:
+        return list(points)
+    out = [points[0]]
+    for (x0, y0), (x1, y1) in itertools.pairwise(points):
+        out.append((x1, y0) if shape == "hv" else (x0, y1))
+        out.append((x1, y1))
+    return out
+
+
 def _scatter(
     trace: Mapping[str, Any],
     points: list[tuple[float, float]],
@@ -469,8 +486,9 @@ def _scatter(
     if "lines" in mode and line_width > 0 and len(points) > 1:
         dash = _DASHES.get(str(line.get("dash", "")), "")
         dash_attr = f' stroke-dasharray="{dash}"' if dash else ""
+        vertices = _steps(points, str(line.get("shape", "linear")))
         parts.append(
-            f'<polyline points="{_path(points)}" fill="none" stroke="{color}" '
+            f'<polyline points="{_path(vertices)}" fill="none" stroke="{color}" '
             f'stroke-width="{line_width:g}" stroke-opacity="{opacity:g}"{dash_attr}/>'
         )
     errors = _errors(trace, len(trace.get("x", [])))

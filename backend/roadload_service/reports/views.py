@@ -1,17 +1,20 @@
 """Report downloads under ``/api/v1``: a self-contained HTML report and a zip of its tables' CSVs.
 
 ``GET /campaigns/{id}/report.html``, ``/comparisons/{id}/report.html``,
-``/studies/{id}/report.html``, and ``…/tables.zip`` beside each (one ``<table>.csv`` per table
-of the report, numbers unrounded). Readers may download them, as they may read the resource's
-results and plots; a missing resource is a 404, one without a result (not succeeded) a 409.
+``/studies/{id}/report.html``, ``/schedules/{id}/report.html``, and ``…/tables.zip`` beside
+each (one ``<table>.csv`` per table of the report, numbers unrounded). Readers may download
+them, as they may read the resource's results and plots; a missing resource is a 404, one
+without a result (not succeeded) a 409.
 """
 
-from __future__ import annotations
+# No ``from __future__ import annotations``: `add_report_routes` builds its endpoints in a
+# function, and FastAPI must see their parameter annotations as objects, not as strings naming
+# the function's locals.
 
 from collections.abc import Callable
-from typing import Any
+from typing import Annotated, Any
 
-from fastapi import APIRouter, Response
+from fastapi import APIRouter, Path, Response
 from sqlalchemy.orm import Session
 
 from roadload_service.api.deps import SessionDep, SettingsDep
@@ -20,6 +23,7 @@ from roadload_service.campaigns import service as campaigns
 from roadload_service.jobs.http import kind_errors
 from roadload_service.reports import content
 from roadload_service.reports.document import Report, report_html, tables_zip
+from roadload_service.schedules import service as schedules
 from roadload_service.settings import Settings
 from roadload_service.studies import service as studies
 
@@ -30,6 +34,9 @@ _campaign_errors = kind_errors(
 )
 _study_errors = kind_errors(
     studies.StudyNotFoundError, studies.StudyInputError, "Invalid study input"
+)
+_schedule_errors = kind_errors(
+    schedules.ScheduleNotFoundError, schedules.ScheduleInputError, "Invalid schedule input"
 )
 
 HTML: dict[int | str, dict[str, Any]] = {
@@ -57,92 +64,86 @@ def _zip(report: Report) -> Response:
     return _attachment(tables_zip(report), f"{stem}_tables.zip", "application/zip")
 
 
-def _build(
+def add_report_routes(
+    path: str,
+    noun: str,
     errors: Callable[[], Any],
     build: Callable[[Session, Settings, int], Report],
-    session: Session,
-    settings: Settings,
-    ident: int,
-) -> Report:
-    with errors():
-        return build(session, settings, ident)
+    html_summary: str,
+    html_doc: str,
+) -> None:
+    """Declare ``GET <path>/report.html`` and ``GET <path>/tables.zip`` of one kind.
+
+    ``path`` ends with the kind's id parameter ``{<noun>_id}``; the id is read under that name
+    (an alias), so the OpenAPI document and the role table name it as the kind's own routes do.
+    """
+    # Evaluated when the route is declared (this module has no postponed annotations): the
+    # alias names the path parameter as the kind's own routes do.
+    ident = Annotated[int, Path(alias=f"{noun}_id")]
+
+    def report(
+        item_id: ident, principal: Reader, session: SessionDep, settings: SettingsDep
+    ) -> Response:
+        with errors():
+            return _html(build(session, settings, item_id))
+
+    def tables(
+        item_id: ident, principal: Reader, session: SessionDep, settings: SettingsDep
+    ) -> Response:
+        with errors():
+            return _zip(build(session, settings, item_id))
+
+    router.add_api_route(
+        f"{path}/report.html",
+        report,
+        methods=["GET"],
+        name=f"{noun}_report",
+        summary=html_summary,
+        description=html_doc,
+        response_class=Response,
+        responses=HTML,
+    )
+    router.add_api_route(
+        f"{path}/tables.zip",
+        tables,
+        methods=["GET"],
+        name=f"{noun}_tables",
+        summary=f"Every table of the {noun}'s report as CSV, zipped.",
+        description=f"Return the CSVs of the {noun} report's tables, numbers unrounded.",
+        response_class=Response,
+        responses=ZIP,
+    )
 
 
-@router.get(
-    "/campaigns/{campaign_id}/report.html",
-    summary="A campaign's report: one HTML file (figures inline, prints to A4 pages).",
-    response_class=Response,
-    responses=HTML,
+add_report_routes(
+    "/campaigns/{campaign_id}",
+    "campaign",
+    _campaign_errors,
+    content.campaign_report,
+    "A campaign's report: one HTML file (figures inline, prints to A4 pages).",
+    "Return the report of a succeeded campaign (409 before).",
 )
-def campaign_report(
-    campaign_id: int, principal: Reader, session: SessionDep, settings: SettingsDep
-) -> Response:
-    """Return the report of a succeeded campaign (409 before)."""
-    return _html(_build(_campaign_errors, content.campaign_report, session, settings, campaign_id))
-
-
-@router.get(
-    "/campaigns/{campaign_id}/tables.zip",
-    summary="Every table of the campaign's report as CSV, zipped.",
-    response_class=Response,
-    responses=ZIP,
+add_report_routes(
+    "/comparisons/{comparison_id}",
+    "comparison",
+    _campaign_errors,
+    content.comparison_report,
+    "A comparison's report: life tables, ratios to the reference, curves, settings.",
+    "Return the report of a comparison.",
 )
-def campaign_tables(
-    campaign_id: int, principal: Reader, session: SessionDep, settings: SettingsDep
-) -> Response:
-    """Return the CSVs of the campaign report's tables."""
-    return _zip(_build(_campaign_errors, content.campaign_report, session, settings, campaign_id))
-
-
-@router.get(
-    "/comparisons/{comparison_id}/report.html",
-    summary="A comparison's report: life tables, ratios to the reference, curves, settings.",
-    response_class=Response,
-    responses=HTML,
+add_report_routes(
+    "/studies/{study_id}",
+    "study",
+    _study_errors,
+    content.study_report,
+    "A study's report: variants, ratios to the baseline, tornado, curves, settings.",
+    "Return the report of a succeeded study (409 before).",
 )
-def comparison_report(
-    comparison_id: int, principal: Reader, session: SessionDep, settings: SettingsDep
-) -> Response:
-    """Return the report of a comparison."""
-    report = _build(_campaign_errors, content.comparison_report, session, settings, comparison_id)
-    return _html(report)
-
-
-@router.get(
-    "/comparisons/{comparison_id}/tables.zip",
-    summary="Every table of the comparison's report as CSV, zipped.",
-    response_class=Response,
-    responses=ZIP,
+add_report_routes(
+    "/schedules/{schedule_id}",
+    "schedule",
+    _schedule_errors,
+    content.schedule_report,
+    "A schedule's report: events and laps, damage ratios, load spectra, settings.",
+    "Return the report of a succeeded proving-ground schedule (409 before).",
 )
-def comparison_tables(
-    comparison_id: int, principal: Reader, session: SessionDep, settings: SettingsDep
-) -> Response:
-    """Return the CSVs of the comparison report's tables."""
-    report = _build(_campaign_errors, content.comparison_report, session, settings, comparison_id)
-    return _zip(report)
-
-
-@router.get(
-    "/studies/{study_id}/report.html",
-    summary="A study's report: variants, ratios to the baseline, tornado, curves, settings.",
-    response_class=Response,
-    responses=HTML,
-)
-def study_report(
-    study_id: int, principal: Reader, session: SessionDep, settings: SettingsDep
-) -> Response:
-    """Return the report of a succeeded study (409 before)."""
-    return _html(_build(_study_errors, content.study_report, session, settings, study_id))
-
-
-@router.get(
-    "/studies/{study_id}/tables.zip",
-    summary="Every table of the study's report as CSV, zipped.",
-    response_class=Response,
-    responses=ZIP,
-)
-def study_tables(
-    study_id: int, principal: Reader, session: SessionDep, settings: SettingsDep
-) -> Response:
-    """Return the CSVs of the study report's tables."""
-    return _zip(_build(_study_errors, content.study_report, session, settings, study_id))

@@ -154,6 +154,8 @@ ROLE_TABLE: dict[str, int] = {
     f"GET {V1}/comparisons/{{comparison_id}}/tables.zip": VIEWER,
     f"GET {V1}/studies/{{study_id}}/report.html": VIEWER,
     f"GET {V1}/studies/{{study_id}}/tables.zip": VIEWER,
+    f"GET {V1}/schedules/{{schedule_id}}/report.html": VIEWER,
+    f"GET {V1}/schedules/{{schedule_id}}/tables.zip": VIEWER,
 }
 
 

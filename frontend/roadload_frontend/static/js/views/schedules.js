@@ -269,7 +269,13 @@ async function renderResults(el, s) {
     table("Laps of each event", ["Event", "Road", "Speed (km/h)", "Payload", "Laps", "km per lap", "km"], lapRows),
     table("Achieved / target damage per criterion and slope", ["Criterion", ...columns.map(([t]) => t)], ratioRows),
     table(`Target and achieved pseudo-damage (β = ${doc.beta})`, ["Criterion", "Target", "Achieved"], damageRows),
-    h("div", { class: "actions", role: "group", "aria-label": "Downloads" }, download(`${API}/schedules/${s.id}/results`, "Schedule (JSON)", `schedule-${s.id}.json`)),
+    h(
+      "div",
+      { class: "actions", role: "group", "aria-label": "Downloads" },
+      download(`${API}/schedules/${s.id}/results`, "Schedule (JSON)", `schedule-${s.id}.json`),
+      download(`${API}/schedules/${s.id}/report.html`, "Report (HTML)", `schedule-${s.id}-report.html`),
+      download(`${API}/schedules/${s.id}/tables.zip`, "Tables (CSV, zip)", `schedule-${s.id}-tables.zip`),
+    ),
     plotBlock("Load spectra: target and schedule", `/schedules/${s.id}/plots/spectra`, `schedule-${s.id}-spectra`),
   );
 }
