@@ -7,9 +7,8 @@ import { API, del, get, post } from "../api.js";
 import { plotBlock } from "../plots.js";
 import { announce, download, field, h, km, num, plainWords, put, sci, showError, table } from "../ui.js";
 import { campaignLabel, placeErrors } from "./campaigns.js";
+import { ACTIVE, followJob } from "./follow.js";
 
-const ACTIVE = new Set(["queued", "running"]);
-const POLL_MS = 1000; // schedules have no event stream: their status is read again each second
 const PAYLOADS = ["0%", "50%", "100%"];
 
 function label(s) {
@@ -218,34 +217,7 @@ export async function renderDetail(main, ctx, id) {
     if (now.status === "succeeded") await renderResults(results, now);
     if (ctx.canWrite) main.append(deleteBlock(ctx, now));
   };
-  if (ACTIVE.has(s.status)) {
-    let timer = null;
-    let stopped = false;
-    const poll = async () => {
-      let now;
-      try {
-        now = await get(`/schedules/${id}`);
-      } catch (err) {
-        if (err.status === 404) return showError(actionError, { message: "This schedule was deleted." });
-        if (err.status === 401) return showError(actionError, { message: "Your session ended; sign in again to follow the schedule." });
-        showError(actionError, err);
-        if (!stopped) timer = setTimeout(poll, POLL_MS);
-        return;
-      }
-      if (stopped) return;
-      showError(actionError, null);
-      show(now);
-      if (ACTIVE.has(now.status)) timer = setTimeout(poll, POLL_MS);
-      else await finish(now);
-    };
-    timer = setTimeout(poll, POLL_MS);
-    ctx.onLeave(() => {
-      stopped = true;
-      clearTimeout(timer);
-    });
-  } else {
-    await finish(s);
-  }
+  await followJob(ctx, `/schedules/${id}`, "schedule", s, { show, finish, errorBox: actionError });
 }
 
 async function renderResults(el, s) {

@@ -6,9 +6,8 @@ import { API, del, get, getAll, post } from "../api.js";
 import { plotBlock } from "../plots.js";
 import { announce, download, duration, field, h, nextId, num, put, sci, showError, table, when } from "../ui.js";
 import { campaignFields, campaignLabel, collect, placeErrors, sizesGiven, statusText, vehicleSummary } from "./campaigns.js";
+import { ACTIVE, followJob } from "./follow.js";
 
-const ACTIVE = new Set(["queued", "running"]);
-const POLL_MS = 1000; // studies have no event stream: their status is read again each second
 const LIST_REFRESH_MS = 3000;
 
 // Members of POST /studies that are not campaign settings, and the one setting that cannot be
@@ -408,35 +407,7 @@ export async function renderDetail(main, ctx, id) {
     if (now.status === "succeeded") await renderResults(results, ctx, now);
     if (ctx.canWrite) main.append(deleteBlock(ctx, now));
   };
-  if (ACTIVE.has(s.status)) {
-    let timer = null;
-    let stopped = false;
-    const poll = async () => {
-      let now;
-      try {
-        now = await get(`/studies/${id}`);
-      } catch (err) {
-        if (err.status === 404) return showError(actionError, { message: "This study was deleted." });
-        if (err.status === 401) return showError(actionError, { message: "Your session ended; sign in again to follow the study." });
-        // A passing failure (the server restarting, say): the next poll tries again.
-        showError(actionError, err);
-        if (!stopped) timer = setTimeout(poll, POLL_MS);
-        return;
-      }
-      if (stopped) return;
-      showError(actionError, null);
-      show(now);
-      if (ACTIVE.has(now.status)) timer = setTimeout(poll, POLL_MS);
-      else await finish(now);
-    };
-    timer = setTimeout(poll, POLL_MS);
-    ctx.onLeave(() => {
-      stopped = true;
-      clearTimeout(timer);
-    });
-  } else {
-    await finish(s);
-  }
+  await followJob(ctx, `/studies/${id}`, "study", s, { show, finish, errorBox: actionError });
 }
 
 function deleteBlock(ctx, s) {
